@@ -47,7 +47,7 @@ import casadi as ca
 import numpy as np
 
 from aircraft import aero
-from aircraft.states import N_U, N_X, S, U
+from aircraft.states import N_G, N_U, N_X, G, S, U
 
 LBTOSLUG = 1.0 / 32.174049  # JSBSim's lbtoslug
 G0_FPS2 = 9.80665 / 0.3048  # standard gravity
@@ -321,6 +321,7 @@ class F16Model:
     f: ca.Function  # (x[11], u[4]) -> xdot[11]
     f_full: ca.Function  # (x[11], u[4]) -> (xdot[11], north_dot, east_dot)
     forces: ca.Function  # (x, u) -> (f_body_total[3] lbf (no gravity), m_cg[3] lbf ft, thrust)
+    f_gravity: ca.Function  # (z[N_G], u[4]) -> zdot: attitude as gravity in body axes
     aero_fn: ca.Function
     mass: MassProperties
     engine: Engine
@@ -357,63 +358,67 @@ def build_model(
     J = ca.DM(mp.J)
     Jinv = ca.DM(np.linalg.inv(mp.J))
 
+    def rigid_body(vt, alpha, beta, g_hat, w_b, h, pa, u):
+        """Derivatives of (Vt, alpha, beta, p, q, r, h, Pa), the body forces and moments, the
+        body velocity and its derivative, given the attitude only as the unit vector of gravity
+        in body axes ``g_hat`` (= [-sin theta, sin phi cos theta, cos phi cos theta]): that is
+        all the dynamics need of it, and it has no singularity at theta = +-90 deg."""
+        _, _, rho, a_snd = atmosphere(h)
+        mach = vt / a_snd
+        qbar = 0.5 * rho * vt**2
+        # JSBSim's aero/h_b-mac-ft: (h_agl - z_local of the AERORP) / span, terrain at sea level
+        h_b = (h - ca.dot(g_hat, ca.DM(rp))) / d.wingspan_ft
+        ain_vals = {
+            "vt_fps": vt, "alpha_rad": alpha, "beta_rad": beta,
+            "p_rps": w_b[0], "q_rps": w_b[1], "r_rps": w_b[2],
+            "elevator_rad": u[U.ELEVATOR], "aileron_rad": u[U.AILERON],
+            "rudder_rad": u[U.RUDDER],
+            "lef_rad": lef_rad, "flaperon_mix_rad": flaperon_mix_rad,
+            "speedbrake_rad": speedbrake_rad, "gear_norm": gear_norm,
+            "mach": mach, "qbar_psf": qbar, "h_b_mac": h_b,
+        }
+        ain = ca.vertcat(*[ain_vals[n] for n in aero.AERO_IN])
+        f_aero, m_aero, _ = aero_fn(ain)
+        thrust = thrust_lbf(eng, pa, mach, h)
+        f_thr = thrust * ca.DM(eng.direction_body)
+        f_tot = f_aero + f_thr
+        m_tot = m_aero + ca.cross(ca.DM(r_thr), f_thr)
+        # translational: body velocity derivative (eqs 1.1-1.3), gravity in body axes
+        uvw = ca.vertcat(vt * ca.cos(alpha) * ca.cos(beta), vt * ca.sin(beta),
+                         vt * ca.sin(alpha) * ca.cos(beta))
+        g = g0_fps2 * (EARTH_RADIUS_FT / (EARTH_RADIUS_FT + h)) ** 2
+        uvw_dot = f_tot / mp.mass_slug + g * g_hat - ca.cross(w_b, uvw)
+        U_, V_, W_ = uvw[0], uvw[1], uvw[2]
+        vt_dot = (U_ * uvw_dot[0] + V_ * uvw_dot[1] + W_ * uvw_dot[2]) / vt  # 1.25
+        alpha_dot = (U_ * uvw_dot[2] - W_ * uvw_dot[0]) / (U_**2 + W_**2)  # 1.26
+        beta_dot = (uvw_dot[1] * vt - V_ * vt_dot) / (vt**2 * ca.cos(beta))  # 1.27
+        # rotational (1.7-1.9 with the full J)
+        w_dot = ca.mtimes(Jinv, m_tot - ca.cross(w_b, ca.mtimes(J, w_b)))
+        h_dot = -ca.dot(g_hat, uvw)  # (1.12): minus the velocity's component along gravity
+        padot = pa_dot(eng, pa, u[U.THROTTLE], rho / RHO0)
+        return (vt_dot, alpha_dot, beta_dot, w_dot, h_dot, padot, f_tot, m_tot, thrust,
+                uvw, uvw_dot)
+
     x = sym.sym("x", N_X)
     u = sym.sym("u", N_U)
-    vt, alpha, beta = x[S.VT], x[S.ALPHA], x[S.BETA]
     phi, theta, psi = x[S.PHI], x[S.THETA], x[S.PSI]
     w_b = ca.vertcat(x[S.P], x[S.Q], x[S.R])
-    h, pa = x[S.H], x[S.PA]
-
-    _, _, rho, a_snd = atmosphere(h)
-    mach = vt / a_snd
-    qbar = 0.5 * rho * vt**2
-    # JSBSim's aero/h_b-mac-ft: (h_agl - z_local of the AERORP) / span, terrain at sea level
-    z_rp_local = (-ca.sin(theta) * rp[0] + ca.sin(phi) * ca.cos(theta) * rp[1]
-                  + ca.cos(phi) * ca.cos(theta) * rp[2])
-    h_b = (h - z_rp_local) / d.wingspan_ft
-    ain_vals = {
-        "vt_fps": vt, "alpha_rad": alpha, "beta_rad": beta,
-        "p_rps": x[S.P], "q_rps": x[S.Q], "r_rps": x[S.R],
-        "elevator_rad": u[U.ELEVATOR], "aileron_rad": u[U.AILERON], "rudder_rad": u[U.RUDDER],
-        "lef_rad": lef_rad, "flaperon_mix_rad": flaperon_mix_rad,
-        "speedbrake_rad": speedbrake_rad, "gear_norm": gear_norm,
-        "mach": mach, "qbar_psf": qbar, "h_b_mac": h_b,
-    }
-    ain = ca.vertcat(*[ain_vals[n] for n in aero.AERO_IN])
-    f_aero, m_aero, _ = aero_fn(ain)
-    thrust = thrust_lbf(eng, pa, mach, h)
-    f_thr = thrust * ca.DM(eng.direction_body)
-    f_tot = f_aero + f_thr
-    m_tot = m_aero + ca.cross(ca.DM(r_thr), f_thr)
-
-    # translational: body velocity derivative (eqs 1.1-1.3), gravity in body axes
-    uvw = ca.vertcat(vt * ca.cos(alpha) * ca.cos(beta), vt * ca.sin(beta),
-                     vt * ca.sin(alpha) * ca.cos(beta))
-    g = g0_fps2 * (EARTH_RADIUS_FT / (EARTH_RADIUS_FT + h)) ** 2
-    g_b = g * ca.vertcat(-ca.sin(theta), ca.sin(phi) * ca.cos(theta),
-                         ca.cos(phi) * ca.cos(theta))
-    uvw_dot = f_tot / mp.mass_slug + g_b - ca.cross(w_b, uvw)
-    U_, V_, W_ = uvw[0], uvw[1], uvw[2]
-    vt_dot = (U_ * uvw_dot[0] + V_ * uvw_dot[1] + W_ * uvw_dot[2]) / vt  # 1.25
-    alpha_dot = (U_ * uvw_dot[2] - W_ * uvw_dot[0]) / (U_**2 + W_**2)  # 1.26
-    beta_dot = (uvw_dot[1] * vt - V_ * vt_dot) / (vt**2 * ca.cos(beta))  # 1.27
-    # rotational (1.7-1.9 with the full J)
-    w_dot = ca.mtimes(Jinv, m_tot - ca.cross(w_b, ca.mtimes(J, w_b)))
-    # kinematics (1.4-1.6)
-    p_, q_, r_ = w_b[0], w_b[1], w_b[2]
-    phi_dot = p_ + ca.tan(theta) * (q_ * ca.sin(phi) + r_ * ca.cos(phi))
-    theta_dot = q_ * ca.cos(phi) - r_ * ca.sin(phi)
-    psi_dot = (q_ * ca.sin(phi) + r_ * ca.cos(phi)) / ca.cos(theta)
-    # navigation (1.10-1.12)
     cph, sph, cth, sth, cps, sps = (ca.cos(phi), ca.sin(phi), ca.cos(theta), ca.sin(theta),
                                     ca.cos(psi), ca.sin(psi))
+    g_hat = ca.vertcat(-sth, sph * cth, cph * cth)
+    (vt_dot, alpha_dot, beta_dot, w_dot, h_dot, padot, f_tot, m_tot, thrust, uvw,
+     uvw_dot) = rigid_body(x[S.VT], x[S.ALPHA], x[S.BETA], g_hat, w_b, x[S.H], x[S.PA], u)
+    # kinematics (1.4-1.6)
+    p_, q_, r_ = w_b[0], w_b[1], w_b[2]
+    phi_dot = p_ + ca.tan(theta) * (q_ * sph + r_ * cph)
+    theta_dot = q_ * cph - r_ * sph
+    psi_dot = (q_ * sph + r_ * cph) / cth
+    # navigation (1.10-1.11)
+    U_, V_, W_ = uvw[0], uvw[1], uvw[2]
     n_dot = (U_ * cth * cps + V_ * (-cph * sps + sph * sth * cps)
              + W_ * (sph * sps + cph * sth * cps))
     e_dot = (U_ * cth * sps + V_ * (cph * cps + sph * sth * sps)
              + W_ * (-sph * cps + cph * sth * sps))
-    h_dot = U_ * sth - V_ * sph * cth - W_ * cph * cth
-    sigma = rho / RHO0
-    padot = pa_dot(eng, pa, u[U.THROTTLE], sigma)
 
     xdot = ca.vertcat(vt_dot, alpha_dot, beta_dot, phi_dot, theta_dot, psi_dot,
                       w_dot[0], w_dot[1], w_dot[2], h_dot, padot)
@@ -422,7 +427,19 @@ def build_model(
                          ["x", "u"], ["xdot", "north_dot", "east_dot"])
     forces = ca.Function("f16_forces", [x, u], [f_tot, m_tot, thrust, uvw_dot],
                          ["x", "u"], ["f_body", "m_cg", "thrust", "uvw_dot"])
-    return F16Model(f=f, f_full=f_full, forces=forces, aero_fn=aero_fn, mass=mp, engine=eng,
+
+    # The same dynamics with the attitude as the gravity direction in body axes (G ordering,
+    # aircraft/states.py): g_hat is fixed in the Earth frame, so in body axes it turns at -w.
+    z = sym.sym("z", N_G)
+    gz_hat = z[G.GX:G.GZ + 1]
+    wz = ca.vertcat(z[G.P], z[G.Q], z[G.R])
+    (vt_dot, alpha_dot, beta_dot, w_dot, h_dot, padot, *_) = rigid_body(
+        z[G.VT], z[G.ALPHA], z[G.BETA], gz_hat, wz, z[G.H], z[G.PA], u)
+    g_dot = ca.cross(gz_hat, wz)
+    zdot = ca.vertcat(vt_dot, alpha_dot, beta_dot, g_dot, w_dot, h_dot, padot)
+    f_gravity = ca.Function("f16_dynamics_g", [z, u], [zdot], ["z", "u"], ["zdot"])
+    return F16Model(f=f, f_full=f_full, forces=forces, f_gravity=f_gravity, aero_fn=aero_fn,
+                    mass=mp, engine=eng,
                     aero_def=d, g0_fps2=g0_fps2,
                     fixed_surfaces={"lef_rad": lef_rad, "flaperon_mix_rad": flaperon_mix_rad,
                                     "speedbrake_rad": speedbrake_rad, "gear_norm": gear_norm})

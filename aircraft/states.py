@@ -48,8 +48,33 @@ class U(IntEnum):
     RUDDER = 3
 
 
+class G(IntEnum):
+    """Index of each state in the prediction models' attitude-free form ``z``.
+
+    The Euler angles of ``x`` are singular at theta = +-90 deg, and every pull-up above 30 deg
+    from 500 ft/s passes through the vertical (the LQR's own flights: theta 85-90 deg at 5-6 s).
+    The dynamics need the attitude only as the direction of gravity in body axes,
+    ``g_hat = [-sin theta, sin phi cos theta, cos phi cos theta]`` (a unit vector, turning at
+    ``-w`` in body axes), and heading not at all; so the MPCs predict ``z`` and the estimator
+    carries a quaternion. :func:`to_gravity_form` / :func:`euler_from_gravity` convert.
+    """
+
+    VT = 0
+    ALPHA = 1
+    BETA = 2
+    GX = 3
+    GY = 4
+    GZ = 5
+    P = 6
+    Q = 7
+    R = 8
+    H = 9
+    PA = 10
+
+
 N_X = len(S)
 N_U = len(U)
+N_G = len(G)
 
 #: Signal names as they appear in logs, metrics and Rerun (lower case, no unit).
 STATE_NAMES: tuple[str, ...] = tuple(s.name.lower() for s in S)
@@ -110,3 +135,24 @@ def to_display(name: str, value: float) -> float:
     if name in ANGLE_STATES or name in RATE_STATES or name in ANGLE_INPUTS:
         return value / DEG
     return value
+
+
+def gravity_direction(phi: float, theta: float) -> np.ndarray:
+    """Unit vector of gravity in body axes for bank ``phi`` and pitch ``theta`` (rad)."""
+    return np.array([-np.sin(theta), np.sin(phi) * np.cos(theta), np.cos(phi) * np.cos(theta)])
+
+
+def to_gravity_form(x: np.ndarray) -> np.ndarray:
+    """``z`` (:class:`G` ordering) of a state ``x`` (:class:`S` ordering); drops psi."""
+    z = np.empty(N_G)
+    z[[G.VT, G.ALPHA, G.BETA]] = x[[S.VT, S.ALPHA, S.BETA]]
+    z[G.GX:G.GZ + 1] = gravity_direction(x[S.PHI], x[S.THETA])
+    z[[G.P, G.Q, G.R, G.H, G.PA]] = x[[S.P, S.Q, S.R, S.H, S.PA]]
+    return z
+
+
+def euler_from_gravity(g_hat: np.ndarray) -> tuple[float, float]:
+    """(phi, theta) rad of a gravity direction in body axes (phi is undefined at the vertical:
+    it comes out as whatever atan2 gives there)."""
+    gx, gy, gz = g_hat / np.linalg.norm(g_hat)
+    return float(np.arctan2(gy, gz)), float(-np.arcsin(np.clip(gx, -1.0, 1.0)))
