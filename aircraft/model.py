@@ -342,12 +342,17 @@ def build_model(
     flaperon_mix_rad: float = 0.0,
     speedbrake_rad: float = 0.0,
     gear_norm: float = 0.0,
+    engine_smooth_pct: float = 0.5,
 ) -> F16Model:
     """Build the model of the aircraft XML (the viper plant's by default).
 
     ``tables_fn``: the aero table layer (JSBSim tables if None, else e.g. the NN surrogate's
     :func:`surrogates.export.surrogate_tables_function`). The surfaces the plant holds fixed
     (leading-edge flap, flaperon mix, speed brake, gear) are constants of the model.
+    ``engine_smooth_pct``: the %N2 over which the spool's rate limit is smoothed (tanh). Near
+    its equilibrium the smoothed spool is a lag of time constant ``w / (2 spool rate)``:
+    0.5 % (JSBSim's behaviour, the default) is ~0.01 s, stiff for an explicit integrator at
+    MPC intervals; prediction models use a few percent.
     """
     d = aero.parse_aero(xml_path)
     mp = parse_mass(xml_path)
@@ -395,7 +400,7 @@ def build_model(
         # rotational (1.7-1.9 with the full J)
         w_dot = ca.mtimes(Jinv, m_tot - ca.cross(w_b, ca.mtimes(J, w_b)))
         h_dot = -ca.dot(g_hat, uvw)  # (1.12): minus the velocity's component along gravity
-        padot = pa_dot(eng, pa, u[U.THROTTLE], rho / RHO0)
+        padot = pa_dot(eng, pa, u[U.THROTTLE], rho / RHO0, smooth_pct=engine_smooth_pct)
         return (vt_dot, alpha_dot, beta_dot, w_dot, h_dot, padot, f_tot, m_tot, thrust,
                 uvw, uvw_dot)
 

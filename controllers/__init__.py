@@ -40,12 +40,16 @@ CONTROLLERS: dict[str, tuple[str, str]] = {
                 "controllers.lmpc:make_fd"),
     "blocking": ("move-blocking linear MPC (ch. 4): strategy none|fixed|moving|lqr",
                  "controllers.blocking:make"),
+    "nmpc": ("offset-free nonlinear MPC (ch. 5), real-time iteration, NN aero",
+             "controllers.nmpc:make"),
 }
 
 #: name -> (description, "module:factory"); factory(ctx) -> Estimator.
 ESTIMATORS: dict[str, tuple[str, str]] = {
     "passthrough": ("the measurement is the estimate (needs every state measured)",
                     "controllers.estimators:make_passthrough"),
+    "ukf": ("unscented Kalman filter on the CasADi model, with disturbance states (ch. 5)",
+            "controllers.ukf:make"),
 }
 
 #: The estimator a sensor preset gets unless the run names one.

@@ -11,6 +11,8 @@ from typing import Protocol
 
 import numpy as np
 
+from harness.plant import SurfaceLimits
+
 
 @dataclass
 class Measurement:
@@ -30,6 +32,11 @@ class ControlInput:
     surfaces: np.ndarray  # (N_U,) surface positions as the sensors report them
     ref: dict[str, float]  # tracked signal name -> reference value (rad, ft/s, ...)
     u_prev: np.ndarray  # (N_U,) the command held since the last step
+    #: the surface limits in force as the actuators report them (None: not reported); a
+    #: controller may hold them, or its nominal ones and detect faults itself (chapter 3)
+    limits: SurfaceLimits | None = None
+    #: what the estimator finds the model missing, by channel (e.g. "q": rad/s^2 on q_dot)
+    disturbance: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass

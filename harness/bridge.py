@@ -245,7 +245,8 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
                 c0 = time.perf_counter()
                 meas = sensors.measure(state)
                 x_hat, _ = estimator.step(meas, u_hold)
-                inp = ControlInput(t, x_hat, meas.surfaces, schedule.at(t), u_hold.copy())
+                inp = ControlInput(t, x_hat, meas.surfaces, schedule.at(t), u_hold.copy(),
+                                   lim, getattr(estimator, "disturbance", {}))
                 u_new, diag = controller.step(inp)
                 u_new = np.array(u_new, float)  # a copy: the controller may reuse its array
                 if u_new.shape != (N_U,) or not math.isfinite(sum(u_new.tolist())):

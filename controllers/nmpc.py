@@ -1,0 +1,331 @@
+"""Offset-free nonlinear MPC (dissertation chapter 5) by real-time iteration.
+
+Every control step:
+
+1. the estimate (``x_hat`` and the estimator's disturbance, :attr:`ControlInput.disturbance`)
+   becomes the prediction model's initial state ``xi_0 = [z, surface positions]``
+   (:mod:`controllers.prediction`, gravity form);
+2. the offset-free target (:mod:`controllers.target`): the quasi-steady maneuver with which
+   the *disturbed* model holds the references;
+3. the last plan, shifted to the new time grid, is linearised at every node (one compiled
+   call for all N intervals) and ONE structured QP is solved for the correction
+   (:mod:`controllers.rti`, HPIPM): Gauss-Newton on a least-squares tracking cost of the
+   target, the actuators' position limits in force and rate limits as constraints;
+4. the plan's first command is applied; a failed QP (or one over its time budget) falls back
+   to the shifted previous plan, and says so in the log.
+
+Cost (all residuals linear, so the Gauss-Newton Hessian is exact): per node, Bryson-weighted
+deviations of alpha, beta, bank, p, q, r (and Vt, lightly) from the target, of the surface
+commands from the target's, and of each surface's rate ``cmd - pos`` (what its actuator must
+move: a move penalty that is local to the stage). Bank enters as ``g_y cos(phi_ref) - g_z
+sin(phi_ref)`` (= ``cos(theta) sin(phi - phi_ref)``), which fades in the vertical where bank
+is undefined. The last node's weights are ``terminal`` times the stage ones.
+
+The reference is held over the horizon (the dissertation's ``R_ref``; no preview), so rise
+times compare with the time-optimal bound's.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from aircraft import actuators
+from aircraft.states import DEG, N_G, N_U, N_X, G, S, U, to_gravity_form
+from controllers import target as tgt
+from controllers.base import ControlInput, Diagnostics
+from controllers.codegen import Buffered, compiled
+from controllers.fault_detect import FaultDetector
+from controllers.prediction import N_XI, PredictionModel, build
+from controllers.rti import CondensedQp, Problem, Shape, StructuredQp
+from harness.plant import SurfaceLimits
+
+NZ = N_XI + N_U
+#: Disturbance channels by name (what the estimator reports), in the prediction model's terms.
+CHANNELS: dict[str, G] = {"alpha": G.ALPHA, "beta": G.BETA, "p": G.P, "q": G.Q, "r": G.R,
+                          "vt": G.VT}
+
+
+#: Where the limits the NMPC holds come from: the limits in force as the actuators report them,
+#: the nominal ones (Table 5.2), or the chapter-3 fault detector's reconfiguration of them.
+LIMITS = ("reported", "nominal", "detected")
+SOLVERS = ("daqp", "hpipm")
+
+
+@dataclass
+class NmpcOptions:
+    """Tuning; angles in deg and rates in deg/s where the name says so (user-facing)."""
+
+    N: int = 20
+    dt_s: float = 0.05  # shooting interval (the horizon is N * dt_s)
+    aero: str = "nn"  # "nn" (the surrogate) | "tables" (JSBSim's, exact)
+    solver: str = "daqp"  # daqp (condensed, move-blocked) | hpipm (sparse, every interval)
+    solver_options: dict = field(default_factory=dict)  # passed to casadi.conic
+    blocks: tuple[int, ...] = (1, 1, 1, 2, 2, 3, 4, 6)  # intervals per input block (daqp)
+    offset_free: bool = True  # use the estimator's disturbance (False: the plain NMPC)
+    disturbances: tuple[str, ...] = ("alpha", "beta", "p", "q", "r")
+    # Bryson's rule: one unit of cost per this deviation
+    alpha_deg: float = 0.5
+    beta_deg: float = 0.5
+    phi_deg: float = 2.0
+    p_dps: float = 10.0
+    q_dps: float = 5.0
+    r_dps: float = 5.0
+    vt_fps: float = 100.0
+    surface_deg: float = 20.0  # command away from the target's
+    throttle: float = 0.05  # throttle away from the command held now (a move penalty)
+    rate_dps: float = 30.0  # surface rate
+    terminal: float = 10.0
+    budget_s: float = float("inf")  # a step slower than this falls back to the shifted plan
+    target_iters: int = 3
+    limits: str = "reported"  # reported (the limits in force) | nominal | detected (ch. 3 FD)
+    fd_options: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> NmpcOptions:
+        known = {f.name for f in fields(cls)}
+        bad = sorted(set(d) - known)
+        if bad:
+            raise ValueError(f"unknown nmpc option(s) {', '.join(bad)}; allowed: "
+                             f"{', '.join(sorted(known))}")
+        o = cls(**d)
+        if not (isinstance(o.N, int) and o.N >= 2):
+            raise ValueError(f"nmpc N = {o.N!r}; allowed: an integer >= 2")
+        if not o.dt_s > 0:
+            raise ValueError(f"nmpc dt_s = {o.dt_s}; allowed: > 0")
+        o.disturbances = tuple(o.disturbances)
+        o.blocks = tuple(int(b) for b in o.blocks)
+        if o.solver not in SOLVERS:
+            raise ValueError(f"nmpc solver {o.solver!r}; allowed: {', '.join(SOLVERS)}")
+        if o.solver == "daqp" and sum(o.blocks) != o.N:
+            raise ValueError(f"nmpc blocks {list(o.blocks)} sum to {sum(o.blocks)}; they must "
+                             f"sum to N = {o.N}")
+        if o.limits not in LIMITS:
+            raise ValueError(f"nmpc limits {o.limits!r}; allowed: {', '.join(LIMITS)}")
+        for c in o.disturbances:
+            if c not in CHANNELS:
+                raise ValueError(f"nmpc disturbance channel {c!r}; allowed: "
+                                 f"{', '.join(CHANNELS)}")
+        return o
+
+
+#: Scales of the QP's variables (xi then u): deviations of about this size are O(1).
+_SX = np.array([50.0, 0.2, 0.1, 1.0, 1.0, 1.0, 1.0, 0.5, 0.5, 500.0, 20.0, 0.2, 0.2, 0.2])
+_SU = np.array([0.5, 0.2, 0.2, 0.2])
+
+
+def _rate_rows() -> tuple[np.ndarray, np.ndarray]:
+    """Stage constraint rows ``lag (cmd - pos)``: C on xi, D on u."""
+    C = np.zeros((actuators.N_ACT, N_XI))
+    D = np.zeros((actuators.N_ACT, N_U))
+    for i, s in enumerate(actuators.SURFACES):
+        C[i, N_G + i] = -actuators.LAG_RAD_S[i]
+        D[i, s] = actuators.LAG_RAD_S[i]
+    return C, D
+
+
+class Nmpc:
+    """The controller (:class:`controllers.base.Controller`)."""
+
+    name = "nmpc"
+
+    def __init__(self, opts: NmpcOptions, period_s: float, u_trim: np.ndarray,
+                 vt_ref_fps: float, model: PredictionModel | None = None) -> None:
+        self.o = opts
+        self.period_s = float(period_s)
+        self.u_trim = np.asarray(u_trim, float)
+        self.vt_ref = float(vt_ref_fps)
+        self.model = model or build(opts.aero, tuple(CHANNELS[c] for c in opts.disturbances))
+        N = opts.N
+        self.dts = np.full(N, opts.dt_s)
+        self.tau = np.r_[0.0, np.cumsum(self.dts)]
+        lin_map = self.model.lin.map(N)
+        lin = compiled(_as_function(lin_map, f"nmpc_lin{N}_{opts.aero}"))
+        f = compiled(self.model.f)
+        self.codegen = lin.mode
+        self.codegen_note = lin.note
+        self._lin = Buffered(lin.fn)
+        self._lin.arg("h")[:] = self.dts
+        self._lin_xi = self._lin.arg("xi").reshape(N, N_XI)
+        self._lin_u = self._lin.arg("u").reshape(N, N_U)
+        self._lin_d = self._lin.arg("d").reshape(N, -1)
+        self._lin_next = self._lin.out("xi_next").reshape(N, N_XI)
+        self._lin_jac = self._lin.out("jac").reshape(N, NZ, N_XI)  # column-major (N_XI, NZ)
+        self._f = f.fn
+        C, D = _rate_rows()
+        shape = Shape(N, N_XI, N_U, C, D)
+        so = dict(opts.solver_options)
+        self.qp = (CondensedQp(shape, opts.blocks, so) if opts.solver == "daqp"
+                   else StructuredQp(shape, _SX, _SU, so))
+        self.detector = (FaultDetector.from_dict(opts.fd_options, period_s)
+                         if opts.limits == "detected" else None)
+        self.nominal = SurfaceLimits()
+        self._weights()
+        self.reset()
+
+    # ------------------------------------------------------------------ set-up
+    def _weights(self) -> None:
+        o = self.o
+        # residual rows over (xi, u): alpha, beta, bank (filled per step), p, q, r, vt,
+        # three surface commands, throttle, three rates (cmd - pos)
+        w = [1 / (o.alpha_deg * DEG), 1 / (o.beta_deg * DEG), 1 / (o.phi_deg * DEG),
+             1 / (o.p_dps * DEG), 1 / (o.q_dps * DEG), 1 / (o.r_dps * DEG), 1 / o.vt_fps]
+        w += [1 / (o.surface_deg * DEG)] * 3 + [1 / o.throttle]
+        w += [1 / (o.rate_dps * DEG / actuators.LAG_RAD_S[i]) for i in range(actuators.N_ACT)]
+        w2 = np.square(np.array(w))
+        self._W = np.tile(w2, (o.N + 1, 1))
+        self._W[-1, :7] *= o.terminal
+        self._W[-1, 7:] = 0.0  # the last node has no input
+        M = np.zeros((len(w), NZ))
+        for row, col in enumerate([G.ALPHA, G.BETA, None, G.P, G.Q, G.R, G.VT]):
+            if col is not None:
+                M[row, col] = 1.0
+        for i, s in enumerate(actuators.SURFACES):
+            M[7 + i, N_XI + s] = 1.0
+            M[11 + i, N_XI + s] = 1.0
+            M[11 + i, N_G + i] = -1.0
+        M[10, N_XI + U.THROTTLE] = 1.0
+        self._M = M
+
+    def reset(self) -> None:
+        self.w: np.ndarray | None = None  # the plan: (N+1, N_XI) states, (N, N_U) inputs
+        self.u_plan: np.ndarray | None = None
+        self.target: tgt.Target | None = None
+        self._pos = None
+        if self.detector is not None:
+            self.detector.reset()
+
+    # ------------------------------------------------------------------ one step
+    def step(self, inp: ControlInput) -> tuple[np.ndarray, Diagnostics]:
+        t0 = time.perf_counter()
+        o, N = self.o, self.o.N
+        events: list[tuple[str, str]] = []
+        extra: dict[str, float] = {}
+        limits = inp.limits if o.limits == "reported" and inp.limits is not None else self.nominal
+        if self.detector is not None:
+            limits, ev, ex = self.detector.update(inp, limits)
+            events += ev
+            extra.update(ex)
+        xi0 = self._initial_state(inp)
+        d = self._disturbance(inp)
+        ref = inp.ref
+        alpha_r = float(ref.get("alpha", inp.x_hat[S.ALPHA]))
+        beta_r = float(ref.get("beta", 0.0))
+        phi_r = float(ref.get("phi", 0.0))
+        lo_s, hi_s = tgt.surface_limits(limits.lower, limits.upper)
+        self.target = tgt.solve(self._f, xi0[:N_G], float(inp.u_prev[U.THROTTLE]), d,
+                                alpha_r, beta_r, phi_r, lo_s, hi_s, self.target,
+                                iters=o.target_iters)
+        tg = self.target
+        # --- warm start: the last plan on the new grid
+        xs, us = self._shifted(xi0, inp.u_prev)
+        t_lin = time.perf_counter()
+        self._lin_xi[:] = xs[:-1]
+        self._lin_u[:] = us
+        self._lin_d[:] = d
+        self._lin()
+        jac = self._lin_jac.transpose(0, 2, 1)  # (N, N_XI, NZ)
+        t_qp = time.perf_counter()
+        W, goal = self._cost(tg, phi_r, float(inp.u_prev[U.THROTTLE]))
+        rate = actuators.RATE_RAD_S
+        prob = Problem(jac, self._lin_next - xs[1:], xs, us, self._M, W, goal, xi0,
+                       np.asarray(limits.lower, float), np.asarray(limits.upper, float),
+                       -rate, rate)
+        res = self.qp.solve(prob)
+        if res.status != "ok" and __import__("os").environ.get("NMPC_DUMP"):
+            import pickle
+            pickle.dump((prob, self.qp.call.args, res), open("/tmp/failqp.pkl", "wb"))
+            raise RuntimeError("dumped")
+        t_end = time.perf_counter()
+        status = res.status
+        if status == "ok" and np.all(np.isfinite(res.u)):
+            x_new, u_new = res.x, res.u
+        else:
+            x_new, u_new = xs, us
+            status = "fallback"
+            events.append(("solver_fallback", f"{o.solver} returned {res.status} at t = "
+                           f"{inp.t_s:.3f} s; previous plan shifted"))
+        if t_end - t0 > o.budget_s and status == "ok":
+            x_new, u_new, status = xs, us, "over_budget"
+            events.append(("solver_fallback", f"step took {1e3 * (t_end - t0):.2f} ms > "
+                           f"budget {1e3 * o.budget_s:.2f} ms at t = {inp.t_s:.3f} s; previous "
+                           "plan shifted"))
+        self.w, self.u_plan = x_new, u_new
+        u = np.clip(u_new[0], limits.lower, limits.upper)
+        extra.update({
+            "linearise_s": t_qp - t_lin, "qp_s": t_end - t_qp,
+            "target_alpha_deg": tg.z[G.ALPHA] / DEG, "target_q_dps": tg.z[G.Q] / DEG,
+            "target_elevator_deg": tg.pos[0] / DEG, "target_residual": tg.residual,
+            **{f"d_{n}": float(v) for n, v in zip(o.disturbances, d, strict=True)},
+        })
+        return u, Diagnostics(solve_time_s=time.perf_counter() - t0,
+                              iterations=res.iterations, status=status, cost=res.cost,
+                              events=events, extra=extra)
+
+    # ------------------------------------------------------------------ pieces
+    def _initial_state(self, inp: ControlInput) -> np.ndarray:
+        """xi_0: the estimate in gravity form and the surfaces, sensed or modelled."""
+        cmd = np.asarray(inp.u_prev)[list(actuators.SURFACES)]
+        if self._pos is None:
+            self._pos = cmd.copy()
+        else:
+            a, b = actuators.lag_discrete(self.period_s)
+            self._pos = a * self._pos + b * cmd
+        sensed = np.asarray(inp.surfaces)[list(actuators.SURFACES)]
+        pos = np.where(np.isfinite(sensed), sensed, self._pos)
+        self._pos = pos
+        return np.r_[to_gravity_form(inp.x_hat), pos]
+
+    def _disturbance(self, inp: ControlInput) -> np.ndarray:
+        if not self.o.offset_free:
+            return np.zeros(len(self.o.disturbances))
+        return np.array([float(inp.disturbance.get(c, 0.0)) for c in self.o.disturbances])
+
+    def _shifted(self, xi0: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The last plan moved one control period on (states interpolated, inputs held), or
+        a roll-out of the held command for the first step."""
+        N = self.o.N
+        if self.w is None:
+            xs = np.empty((N + 1, N_XI))
+            us = np.tile(np.asarray(u_prev, float), (N, 1))
+            xs[0] = xi0
+            step = self.model.step
+            for k in range(N):
+                xs[k + 1] = np.asarray(step(xs[k], us[k], np.zeros(self.model.nd),
+                                            self.dts[k])).ravel()
+            return xs, us
+        t = self.tau + self.period_s
+        xs = np.stack([np.interp(t, self.tau, self.w[:, i]) for i in range(N_XI)], axis=1)
+        k = np.minimum(np.searchsorted(self.tau, t[:-1], side="right") - 1, N - 1)
+        us = self.u_plan[k]
+        xs[0] = xi0
+        return xs, us
+
+    def _cost(self, tg: tgt.Target, phi_r: float, throttle: float
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """Residual weights per node and goals: the target, held over the horizon."""
+        N = self.o.N
+        M = self._M
+        M[2, G.GY], M[2, G.GZ] = np.cos(phi_r), -np.sin(phi_r)
+        goal = np.r_[tg.z[G.ALPHA], tg.z[G.BETA], 0.0, tg.z[G.P], tg.z[G.Q], tg.z[G.R],
+                     self.vt_ref, tg.pos, throttle, 0.0, 0.0, 0.0]
+        return self._W, np.broadcast_to(goal, (N + 1, goal.size))
+
+
+def _as_function(mapped, name: str):
+    import casadi as ca
+
+    ins = mapped.mx_in()
+    return ca.Function(name, ins, mapped.call(ins), ["xi", "u", "d", "h"], ["xi_next", "jac"])
+
+
+def make(ctx) -> Nmpc:
+    """Factory: the NMPC for the context's plant (the 6-DOF F-16 only)."""
+    opts = NmpcOptions.from_dict(dict(ctx.options))
+    vt_ref = ctx.trim.x[S.VT]
+    if hasattr(ctx.schedule, "signals") and "vt" in ctx.schedule.signals:
+        vt_ref = float(ctx.schedule.value("vt", 0.0))
+    assert N_X == 11
+    return Nmpc(opts, ctx.period_s, ctx.trim.u, vt_ref)
