@@ -50,6 +50,7 @@ import numpy as np
 
 from aircraft.f16_viper import (
     ACTUATORS,
+    DISTURBANCE_MOMENTS,
     THROTTLE_CMD,
     THROTTLE_MAX,
     THROTTLE_MIN,
@@ -316,8 +317,13 @@ class JSBSimPlant:
             self._lo_nodes[i].set_double_value(lo[i])
             self._hi_nodes[i].set_double_value(hi[i])
 
-    def reset(self, trim: Trim, wind: Wind, seed: int) -> PlantState:
+    def reset(self, trim: Trim, wind: Wind, seed: int,
+              moment_lbsft: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> PlantState:
         """Start at t = 0 from ``trim`` (re-trimmed here), in ``wind``, randomness seeded.
+
+        ``moment_lbsft``: a constant body-axis moment (roll, pitch, yaw; lbf ft) the plant
+        applies from t = 0 on top of its own (:data:`aircraft.f16_viper.DISTURBANCE_MOMENTS`),
+        an unmodelled disturbance for offset-free control; the trim is flown without it.
 
         JSBSim is re-trimmed at the trim's (vt, h) in the steady wind (trim is a few ms), so the
         start is an equilibrium relative to the air mass; a ``trim`` that JSBSim's does not
@@ -328,7 +334,13 @@ class JSBSimPlant:
         if wind.turbulence_severity not in _W20_FPS:
             raise ValueError(f"turbulence severity {wind.turbulence_severity}; allowed: 0 .. 7")
         self._check_condition(trim.vt_fps, trim.h_ft)
+        moment = [float(m) for m in moment_lbsft]
+        if len(moment) != 3 or not all(math.isfinite(m) for m in moment):
+            raise ValueError(f"moment disturbance {moment_lbsft!r}; allowed: three finite "
+                             "numbers (roll, pitch, yaw), lbf ft")
         fdm = self.fdm
+        for dm in DISTURBANCE_MOMENTS:  # the trim is flown without the disturbance
+            fdm[dm.prop] = 0.0
         fresh = self.trim(trim.vt_fps, trim.h_ft)
         dx = np.abs(fresh.x - trim.x)
         dx[S.PSI] = abs((fresh.x[S.PSI] - trim.x[S.PSI] + np.pi) % (2 * np.pi) - np.pi)
@@ -355,6 +367,8 @@ class JSBSimPlant:
                 _W20_FPS[wind.turbulence_severity])
         self._wind = wind
         self._gusty = wind.gust_duration_s > 0 and any(wind.gust_ned_fps)
+        for dm, m in zip(DISTURBANCE_MOMENTS, moment, strict=True):
+            fdm[dm.prop] = m
         # One real step at the trim command before t = 0: on the first step after run_ic
         # JSBSim's turbine sets N2 straight to whatever throttle is commanded (measured: a
         # 0.45 command jumped thrust 2190 -> 8730 lbf in 0.01 s); after one step it spools.

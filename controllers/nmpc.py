@@ -73,9 +73,10 @@ class NmpcOptions:
     p_dps: float = 10.0
     q_dps: float = 5.0
     r_dps: float = 5.0
-    vt_fps: float = 100.0
+    vt_fps: float = 1e3  # speed error: the throttle holds it through the target, not this
+    speed_tau_s: float = 5.0  # the target throttle recovers the reference speed at this rate
     surface_deg: float = 20.0  # command away from the target's
-    throttle: float = 0.05  # throttle away from the command held now (a move penalty)
+    throttle: float = 0.3  # throttle away from the target's (the one that holds the speed)
     rate_dps: float = 30.0  # surface rate
     terminal: float = 10.0
     budget_s: float = float("inf")  # a step slower than this falls back to the shifted plan
@@ -217,7 +218,8 @@ class Nmpc:
         lo_s, hi_s = tgt.surface_limits(limits.lower, limits.upper)
         self.target = tgt.solve(self._f, xi0[:N_G], float(inp.u_prev[U.THROTTLE]), d,
                                 alpha_r, beta_r, phi_r, lo_s, hi_s, self.target,
-                                iters=o.target_iters)
+                                iters=o.target_iters,
+                                vt_rate=(self.vt_ref - xi0[G.VT]) / o.speed_tau_s)
         tg = self.target
         # --- warm start: the last plan on the new grid
         xs, us = self._shifted(xi0, inp.u_prev)
@@ -310,7 +312,7 @@ class Nmpc:
         M = self._M
         M[2, G.GY], M[2, G.GZ] = np.cos(phi_r), -np.sin(phi_r)
         goal = np.r_[tg.z[G.ALPHA], tg.z[G.BETA], 0.0, tg.z[G.P], tg.z[G.Q], tg.z[G.R],
-                     self.vt_ref, tg.pos, throttle, 0.0, 0.0, 0.0]
+                     self.vt_ref, tg.pos, tg.throttle, 0.0, 0.0, 0.0]
         return self._W, np.broadcast_to(goal, (N + 1, goal.size))
 
 

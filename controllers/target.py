@@ -10,7 +10,11 @@ the disturbed model keeps alpha, beta and bank where the reference puts them::
     0 = cos(theta) phi_dot = cos(theta) p + sin(theta) (q sin phi + r cos phi)
 
 six equations in (p, q, r, elevator, aileron, rudder), solved by Newton from the last target
-(one or two iterations per control step). The bank equation is multiplied by cos(theta), so
+(one or two iterations per control step). Then the throttle and engine power that hold the
+speed (or recover it: ``Vt_dot = vt_rate``, ``Pa_dot = 0``), within 0..1 (a 40 deg pull-up bleeds speed at full
+afterburner: the target throttle is then full). Solving the speed apart keeps a saturated
+throttle from bending the moment balance; tracking the target throttle instead of Vt keeps
+the MPC from trading alpha for speed. The bank equation is multiplied by cos(theta), so
 it stays regular through the vertical a pull-up passes, where bank loses its meaning. Surface
 positions are kept within the limits in force; where a limit binds (a stall load) the target
 is the best the limited surfaces can do (least squares), and :attr:`Target.residual` says by
@@ -35,17 +39,19 @@ _EQ_ROWS = [G.ALPHA, G.BETA, G.P, G.Q, G.R]
 class Target:
     z: np.ndarray  # (N_G,) target airframe state (gravity form)
     pos: np.ndarray  # (3,) target surface positions = commands, rad
-    residual: float  # max |equation| left (rad/s, rad/s^2)
+    throttle: float  # the throttle that holds the speed, 0..1 (1 when it cannot)
+    residual: float  # max |moment-balance equation| left (rad/s, rad/s^2)
     iterations: int
 
 
 def solve(f, z_now: np.ndarray, throttle: float, d: np.ndarray, alpha: float, beta: float,
           phi: float, lower: np.ndarray, upper: np.ndarray, guess: Target | None = None,
-          iters: int = 3, tol: float = 1e-7) -> Target:
+          iters: int = 3, tol: float = 1e-7, vt_rate: float = 0.0) -> Target:
     """The quasi-steady target at the present Vt, h, Pa and pitch of ``z_now``.
 
     ``f``: the prediction model's ``(z, pos, throttle, d) -> (zdot, jac)``; ``alpha, beta,
-    phi``: the references (rad); ``lower, upper``: limits in force on the three surfaces.
+    phi``: the references (rad); ``lower, upper``: limits in force on the three surfaces;
+    ``vt_rate``: the speed change (ft/s^2) the throttle is to give (0: hold the speed).
     """
     theta = float(-np.arcsin(np.clip(z_now[G.GX], -1.0, 1.0)))
     z = z_now.copy()
@@ -56,6 +62,7 @@ def solve(f, z_now: np.ndarray, throttle: float, d: np.ndarray, alpha: float, be
         v[3:] = np.clip(0.0, lower, upper)
     else:
         v = np.r_[guess.z[[G.P, G.Q, G.R]], guess.pos]
+        z[G.PA], throttle = guess.z[G.PA], guess.throttle
     c, s = np.cos(theta), np.sin(theta)
     sp, cp = np.sin(phi), np.cos(phi)
     res = np.inf
@@ -73,8 +80,14 @@ def solve(f, z_now: np.ndarray, throttle: float, d: np.ndarray, alpha: float, be
         step = np.linalg.lstsq(J, -e, rcond=None)[0]
         v = v + step
         v[3:] = np.clip(v[3:], lower, upper)
+        # speed: (Pa, throttle) with Vt_dot = Pa_dot = 0
+        es = zdot[[G.VT, G.PA]] - [vt_rate, 0.0]
+        Js = jac[np.ix_([G.VT, G.PA], [G.PA, N_G + 3])]
+        ds = np.linalg.lstsq(Js, -es, rcond=None)[0]
+        z[G.PA] = float(np.clip(z[G.PA] + ds[0], 0.0, 100.0))
+        throttle = float(np.clip(throttle + ds[1], 0.0, 1.0))
     z[[G.P, G.Q, G.R]] = v[:3]
-    return Target(z, v[3:].copy(), res, k)
+    return Target(z, v[3:].copy(), throttle, res, k)
 
 
 def surface_limits(lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

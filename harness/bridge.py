@@ -80,6 +80,9 @@ class RunConfig:
     realtime: bool = False
     delay_periods: int = 0  # 0, or 1 for a one-period computation delay
     wind: Wind = field(default_factory=Wind)
+    #: a constant body-axis moment (roll, pitch, yaw; lbf ft) the plant adds from t = 0, which
+    #: no controller models (offset-free tests); plants that cannot apply it refuse it
+    moment_disturbance_lbsft: tuple[float, float, float] = (0.0, 0.0, 0.0)
     controller_options: dict = field(default_factory=dict)
     out: Path | None = None  # None: logs/<maneuver>-<controller>-<time>.mcap
 
@@ -235,7 +238,7 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     write = sinks.sinks[0].write if len(sinks.sinks) == 1 else sinks.write
     realtime, delayed, period = cfg.realtime, bool(cfg.delay_periods), cfg.control_period_s
     try:
-        state = plant.reset(trim, cfg.wind, cfg.seed)
+        state = plant.reset(trim, cfg.wind, cfg.seed, tuple(cfg.moment_disturbance_lbsft))
         sinks.event(0.0, "run_start", f"{man.name} with {cfg.controller} on {cfg.plant}, "
                     f"trim Vt {vt:g} ft/s, h {alt:g} ft, seed {cfg.seed}")
         write("/plant", 0.0, plant_record(state, u_hold, lim))

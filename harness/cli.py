@@ -79,6 +79,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="steady wind, NED ft/s")
     p.add_argument("--gust", type=_finite, nargs=5, metavar=("N", "E", "D", "START", "LEN"),
                    help="1-cos gust: peak NED ft/s, start s, duration s")
+    p.add_argument("--moment-disturbance", type=_finite, nargs=3, metavar=("L", "M", "N"),
+                   help="constant body-axis moment the plant adds from t = 0 (roll, pitch, "
+                        "yaw; lbf ft), unmodelled by every controller (offset-free tests)")
     rr_group = p.add_mutually_exclusive_group()
     rr_group.add_argument("--rerun", action="store_true",
                           help="stream the run live to a newly spawned Rerun viewer")
@@ -105,6 +108,7 @@ def cmd_run(a: argparse.Namespace) -> int:
         sensors=a.sensors, estimator=a.estimator, plant_rate_hz=a.plant_rate,
         control_period_s=a.control_period, realtime=a.realtime, delay_periods=int(a.delay),
         wind=wind,
+        moment_disturbance_lbsft=tuple(a.moment_disturbance or (0.0, 0.0, 0.0)),
     )
     cfg.out = a.out or default_log_path(cfg)
     sinks = _rerun_sinks(a, cfg)

@@ -119,7 +119,10 @@ class LinearPlant:
         return Trim(vt_fps=float(vt_fps), h_ft=float(h_ft), x=x, u=u,
                     info={"thrust_lb": self.thrust0_lb})
 
-    def reset(self, trim: Trim, wind: Wind, seed: int) -> PlantState:
+    def reset(self, trim: Trim, wind: Wind, seed: int,
+              moment_lbsft: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> PlantState:
+        if any(moment_lbsft):
+            raise ValueError(f"the linear plant takes no moment disturbance; allowed: the jsbsim plant")
         del seed  # deterministic
         if not wind.calm:
             raise ValueError("the linear plant models no wind; run it with calm wind")

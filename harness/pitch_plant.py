@@ -41,7 +41,10 @@ class PitchPlant:
         x[S.VT], x[S.H] = vt_fps, h_ft
         return Trim(vt_fps, h_ft, x, np.zeros(N_U), {"model": 4.7})
 
-    def reset(self, trim: Trim, wind: Wind, seed: int) -> PlantState:
+    def reset(self, trim: Trim, wind: Wind, seed: int,
+              moment_lbsft: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> PlantState:
+        if any(moment_lbsft):
+            raise ValueError(f"the pitch model (4.7) takes no moment disturbance; allowed: the jsbsim plant")
         if not wind.calm:
             raise ValueError("the pitch model (4.7) has no wind input; allowed: calm wind only")
         self._trim, self._x, self._t = trim, np.zeros(3), 0.0

@@ -113,6 +113,25 @@ ACTUATORS: tuple[Actuator, ...] = (
              0.523599, float(U_MAX[U.RUDDER]), 120.0 * DEG, 20.2),
 )
 
+@dataclass(frozen=True)
+class DisturbanceMoment:
+    """A body-axis moment the truth plant can apply (off: 0), for testing offset-free control:
+    an unmodelled moment no controller's model has. JSBSim adds it to the aerodynamic and
+    propulsive moments (``<external_reactions>``, about the CG)."""
+
+    name: str
+    axis: tuple[int, int, int]
+
+    @property
+    def prop(self) -> str:
+        return f"external_reactions/{self.name}/magnitude-lbsft"
+
+
+#: roll (L), pitch (M), yaw (N) disturbance moments, lbf ft, JSBSim's body axes.
+DISTURBANCE_MOMENTS = (DisturbanceMoment("viper-disturbance-roll", (1, 0, 0)),
+                       DisturbanceMoment("viper-disturbance-pitch", (0, 1, 0)),
+                       DisturbanceMoment("viper-disturbance-yaw", (0, 0, 1)))
+
 THROTTLE_CMD = "fcs/throttle-cmd-norm"
 THROTTLE_MIN = "fcs/viper/throttle-min-norm"
 THROTTLE_MAX = "fcs/viper/throttle-max-norm"
@@ -277,6 +296,13 @@ def build_xml() -> str:
     # Pushback and the arresting hook are ground handling; they only cost time in flight.
     for sysel in root.findall("system"):
         root.remove(sysel)
+    ext = root.find("external_reactions")
+    if ext is None:
+        ext = ET.SubElement(root, "external_reactions")
+    for m in DISTURBANCE_MOMENTS:
+        ext.append(ET.fromstring(
+            f'<moment name="{m.name}" frame="BODY"><direction><x>{m.axis[0]}</x>'
+            f"<y>{m.axis[1]}</y><z>{m.axis[2]}</z></direction></moment>"))
     root.set("name", "General Dynamics F-16A, viper direct actuators")
     return '<?xml version="1.0"?>\n' + ET.tostring(root, encoding="unicode")
 
