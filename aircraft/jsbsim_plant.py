@@ -31,7 +31,7 @@ to ``atmosphere/wind-*-fps`` every step, and JSBSim's MIL-F-8785C turbulence
 (``atmosphere/turb-type`` 3) runs at the asked severity, its random engine seeded through
 ``simulation/randomseed`` (same seed, identical run).
 
-Divergence (:class:`harness.plant.PlantDiverged`, naming time and value): a non-finite state,
+Divergence (:class:`aircraft.plant.PlantDiverged`, naming time and value): a non-finite state,
 h <= 0, alpha outside -20..60 deg or |beta| > 40 deg (the tables end at 45 and 30 deg; JSBSim
 holds a table's end value beyond it), Vt outside 150..2000 ft/s.
 
@@ -58,8 +58,8 @@ from aircraft.f16_viper import (
     make_fdm,
 )
 from aircraft.f16_viper import stock_root as _stock_root
+from aircraft.plant import PlantDiverged, PlantState, SurfaceLimits, Trim, TrimError, Wind
 from aircraft.states import DEG, N_U, U_MAX, U_MIN, S, U
-from harness.plant import PlantDiverged, PlantState, SurfaceLimits, Trim, TrimError, Wind
 
 #: Envelope checked every step. The aero tables span alpha -10..45 deg and beta -30..30 deg;
 #: JSBSim holds a table's end value beyond it, so a little past the end is still physical
@@ -103,7 +103,7 @@ def _engine_n2_range() -> tuple[float, float]:
 
 
 class JSBSimPlant:
-    """The JSBSim F-16 truth plant (:class:`harness.plant.Plant`)."""
+    """The JSBSim F-16 truth plant (:class:`aircraft.plant.Plant`)."""
 
     name = "jsbsim"
 

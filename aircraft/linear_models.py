@@ -2,7 +2,7 @@
 
 Models here are continuous time, ``x_dot = A x + B u``, in the units the dissertation prints
 (which are not the project's: the F-16 longitudinal model takes thrust in lb and elevator in
-DEGREES). :mod:`harness.linear_plant` converts to the project's ordering and units at one
+DEGREES). :mod:`aircraft.linear_plant` converts to the project's ordering and units at one
 boundary; nothing else should use these units.
 
 F-16 longitudinal model, 500 ft/s, 15 000 ft (section 2.4.1.1; the same airframe in 3.2.1-3.2.2)

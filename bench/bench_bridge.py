@@ -38,9 +38,9 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from aircraft.jsbsim_plant import JSBSimPlant  # noqa: E402
+from aircraft.plant import SurfaceLimits, Wind  # noqa: E402
 from harness.bridge import RunConfig, run  # noqa: E402
 from harness.log import RunLog, versions  # noqa: E402
-from harness.plant import SurfaceLimits, Wind  # noqa: E402
 
 DT = 0.01  # the bridge's default plant rate, 100 Hz
 VT, ALT = 500.0, 15000.0

@@ -42,6 +42,8 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from aircraft import linear_models as lm  # noqa: E402
+from aircraft.linear_plant import LinearPlant  # noqa: E402
+from aircraft.plant import SurfaceLimits, Wind  # noqa: E402
 from aircraft.states import DEG, S  # noqa: E402
 from controllers.base import ControlInput  # noqa: E402
 from controllers.lmpc import (  # noqa: E402
@@ -52,8 +54,6 @@ from controllers.lmpc import (  # noqa: E402
     augment,
     prediction_matrices,
 )
-from harness.linear_plant import LinearPlant  # noqa: E402
-from harness.plant import SurfaceLimits, Wind  # noqa: E402
 
 TS = 0.02
 Q = np.array([1.0, 0.0, 0.0])

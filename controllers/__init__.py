@@ -8,25 +8,8 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
-from controllers.base import Controller, Estimator
-from harness.maneuvers import Maneuver, ReferenceSchedule
-from harness.plant import Trim
-
-
-@dataclass(frozen=True)
-class ControllerContext:
-    """What a factory may use to design its controller, all known before the run starts."""
-
-    plant: str  # plant name: the design model follows it ("jsbsim" -> a JSBSim linearisation)
-    trim: Trim
-    period_s: float
-    schedule: ReferenceSchedule
-    maneuver: Maneuver
-    sensors: str
-    options: dict = field(default_factory=dict)
-
+from controllers.base import Controller, ControllerContext, Estimator
 
 #: name -> (one-line description, "module:factory"); factory(ctx) -> Controller.
 CONTROLLERS: dict[str, tuple[str, str]] = {

@@ -11,14 +11,9 @@ from typing import Protocol
 
 import numpy as np
 
-
-@dataclass
-class Measurement:
-    """One sensor sample. Arrays are in the project ordering; NaN marks what is not measured."""
-
-    t_s: float
-    x: np.ndarray  # (N_X,) measured states, NaN where the preset has no sensor
-    surfaces: np.ndarray  # (N_U,) measured actuator positions, NaN where not measured
+from aircraft.plant import Trim
+from aircraft.sensors import Measurement
+from controllers.reference import Maneuver, ReferenceSchedule
 
 
 @dataclass
@@ -62,3 +57,16 @@ class Estimator(Protocol):
     def step(self, meas: Measurement, u_applied: np.ndarray) -> tuple[np.ndarray, Diagnostics]:
         """Return the state estimate (N_X,) at ``meas.t_s``."""
         ...
+
+
+@dataclass(frozen=True)
+class ControllerContext:
+    """What a factory may use to design its controller, all known before the run starts."""
+
+    plant: str  # plant name: the design model follows it ("jsbsim" -> a JSBSim linearisation)
+    trim: Trim
+    period_s: float
+    schedule: ReferenceSchedule
+    maneuver: Maneuver
+    sensors: str
+    options: dict = field(default_factory=dict)

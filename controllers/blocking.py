@@ -36,9 +36,9 @@ import numpy as np
 import scipy.linalg
 
 from aircraft import linear_models as lm
+from aircraft.pitch_plant import PITCH_STATES
 from aircraft.states import DEG, S, U
 from controllers.lmpc import LmpcController, LmpcOptions, MpcLimits, make_lmpc
-from harness.pitch_plant import PITCH_STATES
 
 # --------------------------------------------------------------------------------------------
 # Building and checking blocking matrices

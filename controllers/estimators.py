@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from aircraft.sensors import Measurement, preset
 from aircraft.states import STATE_NAMES
-from controllers.base import Diagnostics, Measurement
+from controllers.base import Diagnostics
 
 
 class Passthrough:
@@ -18,8 +19,6 @@ class Passthrough:
 
 
 def make_passthrough(ctx) -> Passthrough:
-    from harness.sensors import preset
-
     measured = preset(ctx.sensors).measured
     missing = [n for i, n in enumerate(STATE_NAMES) if i not in measured]
     if missing:

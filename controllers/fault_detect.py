@@ -42,9 +42,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from aircraft.plant import SurfaceLimits
 from aircraft.states import DEG, U
 from controllers.base import ControlInput
-from harness.plant import SurfaceLimits
 
 NOMINAL, TIGHT, PROBE = 0, 1, 2
 _STATE_NAMES = {NOMINAL: "nominal", TIGHT: "tight", PROBE: "probe"}

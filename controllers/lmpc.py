@@ -67,9 +67,9 @@ import osqp
 import scipy.sparse as sp
 
 from aircraft import linear_models as lm
+from aircraft.plant import SurfaceLimits, Trim
 from aircraft.states import DEG, U_MAX, U_MIN, S, U
 from controllers.base import ControlInput, Diagnostics
-from harness.plant import SurfaceLimits, Trim
 
 INF = np.inf
 
@@ -735,7 +735,7 @@ class LinearDesign(DesignModel):
 
     def __init__(self, trim: Trim, alpha_bounds_deg: tuple[float, float] = (
             lm.ALPHA_MIN_DEG, lm.ALPHA_MAX_DEG)) -> None:
-        from harness.linear_plant import throttle_to_thrust_lb
+        from aircraft.linear_plant import throttle_to_thrust_lb
 
         self.trim = trim
         self._thr = throttle_to_thrust_lb
@@ -760,7 +760,7 @@ class LinearDesign(DesignModel):
                          (u[U.ELEVATOR] - self.elev0) / DEG])
 
     def to_project_input(self, v: np.ndarray, base: np.ndarray) -> np.ndarray:
-        from harness.linear_plant import thrust_lb_to_throttle
+        from aircraft.linear_plant import thrust_lb_to_throttle
 
         u = np.array(base, float)
         u[U.THROTTLE] = thrust_lb_to_throttle(self.thrust0_lb + 1000.0 * v[0])

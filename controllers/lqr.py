@@ -60,10 +60,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
+from aircraft.plant import Trim
 from aircraft.states import DEG, N_U, U_MAX, U_MIN, S, U
 from controllers.base import ControlInput, Diagnostics
-from harness.maneuvers import ReferenceSchedule
-from harness.plant import Trim
+from controllers.reference import ReferenceSchedule
 
 #: Design states (indices into the project state) and integrated outputs.
 DESIGN_STATES = (S.VT, S.ALPHA, S.BETA, S.PHI, S.P, S.Q, S.R, S.PA)

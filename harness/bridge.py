@@ -27,6 +27,8 @@ from typing import Protocol
 
 import numpy as np
 
+from aircraft.plant import Plant, PlantDiverged, PlantState, SurfaceLimits, Wind
+from aircraft.sensors import Sensors, preset
 from aircraft.states import DEG, N_U
 from controllers import (
     CONTROLLERS,
@@ -38,17 +40,16 @@ from controllers import (
     make_estimator,
 )
 from controllers.base import ControlInput, Diagnostics
+from controllers.reference import ReferenceSchedule
 from harness import faults, maneuvers
-from harness.plant import Plant, PlantDiverged, PlantState, SurfaceLimits, Wind
-from harness.sensors import Sensors, preset
 
 PLANTS = {
     "jsbsim": ("the JSBSim F-16 with direct actuators (truth plant)",
                "aircraft.jsbsim_plant:JSBSimPlant"),
     "linear": ("the dissertation's F-16 longitudinal model at 500 ft/s, 15000 ft (2.4.1.1)",
-               "harness.linear_plant:LinearPlant"),
+               "aircraft.linear_plant:LinearPlant"),
     "pitch": ("the 3-state pitch model (4.7) of chapter 4, 5000 m, 128.2 m/s",
-              "harness.pitch_plant:PitchPlant"),
+              "aircraft.pitch_plant:PitchPlant"),
 }
 
 
@@ -211,7 +212,7 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
 
     plant = make_plant(cfg.plant, dt)
     trim = plant.trim(vt, alt)
-    schedule = maneuvers.ReferenceSchedule(man, trim.x)
+    schedule = ReferenceSchedule(man, trim.x)
     ctx = ControllerContext(cfg.plant, trim, cfg.control_period_s, schedule, man, cfg.sensors,
                             dict(cfg.controller_options))
     controller = make_controller(cfg.controller, ctx)

@@ -50,9 +50,9 @@ def _finite(text: str) -> float:
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
+    from aircraft.sensors import PRESETS
     from controllers import CONTROLLERS
     from harness.bridge import PLANTS
-    from harness.sensors import PRESETS
 
     p = sub.add_parser("run", help="fly a maneuver headless and write its MCAP log")
     p.add_argument("maneuver", help="shipped maneuver name (see `viper list`) or a .toml file")
@@ -90,8 +90,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_run(a: argparse.Namespace) -> int:
+    from aircraft.plant import Wind
     from harness.bridge import RunConfig, default_log_path, run
-    from harness.plant import Wind
 
     gust = a.gust or (0.0, 0.0, 0.0, 0.0, 0.0)
     if a.gust and not gust[4] > 0:
@@ -273,10 +273,10 @@ def _add_list(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_list(a: argparse.Namespace) -> int:
+    from aircraft.sensors import PRESETS
     from controllers import CONTROLLERS, ESTIMATORS
     from harness import faults, maneuvers
     from harness.bridge import PLANTS
-    from harness.sensors import PRESETS
 
     print("maneuvers:")
     for n in maneuvers.available():
@@ -426,7 +426,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from harness.plant import TrimError
+    from aircraft.plant import TrimError
 
     # Piped into `head`: end quietly, as a Unix tool does, rather than a BrokenPipe traceback.
     signal.signal(signal.SIGPIPE, signal.SIG_DFL)

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from aircraft.plant import SurfaceLimits
 from aircraft.states import DEG, INPUT_NAMES, U_MAX, U_MIN, input_index
 from harness.datafiles import read_toml, shipped
-from harness.plant import SurfaceLimits
 
 SHIPPED_DIR = Path(__file__).parent / "faults"
 

@@ -79,8 +79,8 @@ CASES = (
 def fly(case: str, controller: str, fault_path: Path | None, out_dir: Path,
         options: dict | None = None):
     """Fly one case through the bridge; returns (RunResult, metrics dict from the log)."""
+    from aircraft.linear_plant import LinearPlant
     from harness.bridge import RunConfig, run
-    from harness.linear_plant import LinearPlant
     from harness.log import read_run
     from harness.metrics import run_metrics
 
@@ -293,9 +293,9 @@ def detection_first(data, opts, period_s: float) -> float | None:
     Until its first detection the detector does not act on the loop, so replaying it on a
     run flown without it gives exactly the first detection it would have made in the loop.
     """
+    from aircraft.plant import SurfaceLimits
     from controllers.base import ControlInput
     from controllers.fault_detect import FaultDetector
-    from harness.plant import SurfaceLimits
 
     fd = FaultDetector(opts, period_s)
     c = data.control
@@ -326,9 +326,9 @@ def detection_sweep(out_dir: Path = Path("logs/lmpc/detection"), n_faulty: int =
     """Fly seeded stall loads and fault-free runs (linear plant, noisy ``full`` sensors, LMPC
     without FD), replay the detector on every log for every (dd, threshold); print and plot
     detection delay (from the time the fault first cuts into the command) and false alarms."""
+    from aircraft.linear_plant import LinearPlant
     from controllers.fault_detect import FdOptions
     from harness.bridge import RunConfig, run
-    from harness.linear_plant import LinearPlant
     from harness.log import read_run
 
     out_dir.mkdir(parents=True, exist_ok=True)

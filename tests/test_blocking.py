@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from controllers import blocking as bl
+from controllers.reference import ReferenceSchedule
 
 
 def test_fixed_blocks_of_three_over_ten():
@@ -94,9 +95,9 @@ def test_fixed_schedule_with_table_4_1_lengths():
 def test_pitch_plant_held_command_matches_the_zoh_model_at_the_control_period():
     # Ten 0.01 s plant steps with the command held = one step of (4.7) discretised at 0.1 s.
     from aircraft import linear_models as lm
+    from aircraft.pitch_plant import PitchPlant
+    from aircraft.plant import SurfaceLimits, Wind
     from aircraft.states import DEG, S, U
-    from harness.pitch_plant import PitchPlant
-    from harness.plant import SurfaceLimits, Wind
 
     plant = PitchPlant(dt_s=0.01)
     trim = plant.trim(420.6, 16404.0)
@@ -150,14 +151,14 @@ def test_e_th_zero_blocks_nothing_and_moves_equal_the_unblocked_mpc(pitch_runs):
 
 
 def test_lqr_schedule_windows_are_blocking_matrices_and_vary_with_time():
+    from aircraft.pitch_plant import PitchPlant
     from controllers.blocking import make_blocking
     from harness import maneuvers
-    from harness.pitch_plant import PitchPlant
 
     plant = PitchPlant(0.01)
     man = maneuvers.load("pitch-step")
     trim = plant.trim(man.vt_fps, man.alt_ft)
-    ctl = make_blocking("pitch", trim, 0.1, maneuvers.ReferenceSchedule(man, trim.x), man,
+    ctl = make_blocking("pitch", trim, 0.1, ReferenceSchedule(man, trim.x), man,
                         {"strategy": "lqr", "e_th": 1e-3})
     sizes = []
     for k in range(100):
@@ -208,16 +209,16 @@ def test_section_4_4_reproduced_within_stated_tolerances(pitch_runs):
 
 def test_planned_moves_are_constant_within_each_block_and_inside_the_limits():
     # Drive the controller directly over the pitch step and look at every plan it made.
+    from aircraft.pitch_plant import PitchPlant
+    from aircraft.plant import SurfaceLimits, Wind
     from controllers.base import ControlInput
     from controllers.blocking import make_blocking
     from harness import maneuvers
-    from harness.pitch_plant import PitchPlant
-    from harness.plant import SurfaceLimits, Wind
 
     plant = PitchPlant(0.1)
     man = maneuvers.load("pitch-step")
     trim = plant.trim(man.vt_fps, man.alt_ft)
-    sched = maneuvers.ReferenceSchedule(man, trim.x)
+    sched = ReferenceSchedule(man, trim.x)
     for strategy in ("fixed", "moving", "lqr"):
         ctl = make_blocking("pitch", trim, 0.1, sched, man, {"strategy": strategy})
         state, u = plant.reset(trim, Wind(), 0), trim.u.copy()

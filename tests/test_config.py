@@ -5,29 +5,30 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from aircraft.plant import PlantState
+from aircraft.sensors import Sensors
 from aircraft.states import DEG, N_U, N_X, S, U
+from controllers.reference import ReferenceSchedule
 from harness import faults, maneuvers
 from harness.bridge import RunConfig, run, steps_per_period
 from harness.cli import main
-from harness.plant import PlantState
-from harness.sensors import Sensors
 
 
 def test_pullup_reference_steps_at_1_and_6_s():
     trim_x = np.zeros(N_X)
     trim_x[S.ALPHA] = 4.1 * DEG
-    ref = maneuvers.ReferenceSchedule(maneuvers.load("pullup"), trim_x)
+    ref = ReferenceSchedule(maneuvers.load("pullup"), trim_x)
     assert ref.value("alpha", 0.99) == pytest.approx(4.1 * DEG)
     assert ref.value("alpha", 1.0) == pytest.approx(30 * DEG)
     assert ref.value("alpha", 5.99) == pytest.approx(30 * DEG)
     assert ref.value("alpha", 6.0) == pytest.approx(4.1 * DEG)
     retargeted = maneuvers.load("pullup").with_target("alpha", 45 * DEG)
-    assert maneuvers.ReferenceSchedule(retargeted, trim_x).value("alpha", 3.0) == pytest.approx(
+    assert ReferenceSchedule(retargeted, trim_x).value("alpha", 3.0) == pytest.approx(
         45 * DEG)
 
 
 def test_herbst_reference_is_linear_between_breakpoints():
-    ref = maneuvers.ReferenceSchedule(maneuvers.load("herbst"), np.zeros(N_X))
+    ref = ReferenceSchedule(maneuvers.load("herbst"), np.zeros(N_X))
     assert ref.value("phi", 2.5) == pytest.approx(40 * DEG)
     assert ref.value("beta", 7.0) == 0.0
 

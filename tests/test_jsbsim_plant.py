@@ -11,8 +11,8 @@ import pytest
 
 from aircraft.f16_viper import ACTUATORS, aircraft_xml_path, make_fdm, stock_xml_path
 from aircraft.jsbsim_plant import JSBSimPlant
+from aircraft.plant import PlantDiverged, SurfaceLimits, TrimError, Wind
 from aircraft.states import DEG, U_MAX, U_MIN, S, U
-from harness.plant import PlantDiverged, SurfaceLimits, TrimError, Wind
 
 DT = 0.01
 LAG = 20.2  # rad/s, dissertation / Stevens & Lewis elevator servo
@@ -257,7 +257,7 @@ def test_divergence_is_an_error_with_time_and_value(plant, trim):
 
 
 def test_reset_refuses_a_foreign_trim(plant, trim):
-    from harness.plant import Trim
+    from aircraft.plant import Trim
 
     other = Trim(trim.vt_fps, trim.h_ft, trim.x.copy(), trim.u.copy())
     other.x[S.ALPHA] += 1.0 * DEG

@@ -7,9 +7,9 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from aircraft import linear_models as lm
+from aircraft.linear_plant import LinearPlant, throttle_to_thrust_lb, thrust_lb_to_throttle
+from aircraft.plant import SurfaceLimits, TrimError, Wind
 from aircraft.states import DEG, S, U
-from harness.linear_plant import LinearPlant, throttle_to_thrust_lb, thrust_lb_to_throttle
-from harness.plant import SurfaceLimits, TrimError, Wind
 
 
 def _plant(dt=0.01):

@@ -11,14 +11,14 @@ import pytest
 from scipy.linalg import solve_discrete_are
 
 from aircraft import linear_models as lm
+from aircraft.linear_plant import LinearPlant
+from aircraft.plant import SurfaceLimits
 from aircraft.states import DEG, S, U
 from controllers.base import ControlInput
 from controllers.fault_detect import FaultDetector, FdOptions
 from controllers.lmpc import SOLVERS, LinearMpc, MpcLimits, augment
 from harness.bridge import RunConfig, run
-from harness.linear_plant import LinearPlant
 from harness.log import read_run
-from harness.plant import SurfaceLimits
 
 TS = 0.02
 ALPHA0_DEG = 4.1  # the linear plant's trim alpha
@@ -255,7 +255,7 @@ def test_fault_detector_against_the_actuator_it_models():
     for faulty in (False, True):
         plant = LinearPlant(dt_s=0.01)
         trim = plant.trim(500.0, 15000.0)
-        from harness.plant import Wind
+        from aircraft.plant import Wind
 
         st = plant.reset(trim, Wind(), 0)
         fd = FaultDetector(opts, TS)
@@ -288,7 +288,7 @@ def test_fault_detector_against_the_actuator_it_models():
 
 def test_fault_detector_table_3_1_sequence():
     """Detect, tight bound for the delay, probe, follow; restore when the elevator leaves."""
-    from harness.plant import Wind
+    from aircraft.plant import Wind
 
     o = FdOptions(window=3, threshold_deg=1.0, gamma_deg=0.5, alpha_deg=2.0, delay_s=0.2)
     fd = FaultDetector(o, TS)

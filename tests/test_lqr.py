@@ -8,14 +8,15 @@ import scipy.linalg as sla
 
 import aircraft.linearize as lz
 from aircraft.jsbsim_plant import JSBSimPlant
+from aircraft.plant import SurfaceLimits, Wind
 from aircraft.states import DEG, N_X, U_MAX, U_MIN, S, U
 from controllers.base import ControlInput
 from controllers.lqr import make_lqr
+from controllers.reference import ReferenceSchedule
 from harness import maneuvers
 from harness.bridge import RunConfig, run
 from harness.log import read_run
 from harness.metrics import run_metrics
-from harness.plant import SurfaceLimits, Wind
 
 #: The dissertation's longitudinal model at 500 ft/s, 15 000 ft (section 2.4.1.1), the
 #: short-period block [alpha, q] (rows/columns 4, 5 of its A) and M_delta_e (per deg).
@@ -172,7 +173,7 @@ def test_lqr_pullup_over_the_top_keeps_the_wings_level():
 
 
 def test_lqr_command_within_limits_and_bad_options(trim):
-    sch = maneuvers.ReferenceSchedule(maneuvers.load("pullup"), trim.x)
+    sch = ReferenceSchedule(maneuvers.load("pullup"), trim.x)
     c = make_lqr(trim, 0.02, sch, {"alphas_deg": [10.0, 30.0], "vt_fractions": [1.0]})
     x = trim.x.copy()
     x[S.ALPHA] += 20 * DEG
@@ -186,4 +187,4 @@ def test_lqr_command_within_limits_and_bad_options(trim):
     bad = maneuvers.parse({"name": "climb", "duration_s": 5.0,
                            "reference": {"h_ft": {"points": [[0.0, "trim"]]}}})
     with pytest.raises(ValueError, match=r"cannot track \['h'\]"):
-        make_lqr(trim, 0.02, maneuvers.ReferenceSchedule(bad, trim.x), {})
+        make_lqr(trim, 0.02, ReferenceSchedule(bad, trim.x), {})

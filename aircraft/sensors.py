@@ -18,9 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from aircraft.plant import PlantState
 from aircraft.states import DEG, N_U, N_X, S
-from controllers.base import Measurement
-from harness.plant import PlantState
 
 # 1-sigma noise per state, project units. Air-data and INS figures of a typical fighter suite:
 # 0.1 deg vane noise, 0.05 deg/s gyro noise, 0.05 deg attitude, 1 ft/s airspeed, 5 ft baro.
@@ -32,6 +31,15 @@ _FULL_STD[[S.P, S.Q, S.R]] = 0.05 * DEG
 _FULL_STD[S.H] = 5.0
 _FULL_STD[S.PA] = 0.5
 _SURFACE_STD = np.array([0.002, 0.05 * DEG, 0.05 * DEG, 0.05 * DEG])
+
+
+@dataclass
+class Measurement:
+    """One sensor sample. Arrays are in the project ordering; NaN marks what is not measured."""
+
+    t_s: float
+    x: np.ndarray  # (N_X,) measured states, NaN where the preset has no sensor
+    surfaces: np.ndarray  # (N_U,) measured actuator positions, NaN where not measured
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """The dissertation's linear F-16 longitudinal model (section 2.4.1.1) as a plant.
 
-It implements :class:`harness.plant.Plant`, so the bridge and every controller fly it exactly as
+It implements :class:`aircraft.plant.Plant`, so the bridge and every controller fly it exactly as
 they fly JSBSim. Inside, the 7-state deviation model of :mod:`aircraft.linear_models` (h, theta,
 v, alpha, q, thrust lb, elevator deg) is integrated exactly over each step ``dt_s`` with the
 command held (zero-order hold, ``scipy.linalg.expm``): no integration error at all.
@@ -34,8 +34,8 @@ from __future__ import annotations
 import numpy as np
 
 from aircraft import linear_models as lm
+from aircraft.plant import PlantDiverged, PlantState, SurfaceLimits, Trim, TrimError, Wind
 from aircraft.states import DEG, N_U, N_X, U_MAX, U_MIN, S, U
-from harness.plant import PlantDiverged, PlantState, SurfaceLimits, Trim, TrimError, Wind
 
 THRUST_SPAN_LB = lm.THRUST_MAX_LB - lm.THRUST_MIN_LB
 

@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from aircraft import linear_models as lm
+from aircraft.plant import PlantDiverged, PlantState, SurfaceLimits, Trim, Wind
 from aircraft.states import N_U, N_X, S, U
-from harness.plant import PlantDiverged, PlantState, SurfaceLimits, Trim, Wind
 
 #: Where the model's states [alpha, theta, q] and input (elevator) sit in the project's vectors.
 PITCH_STATES = (S.ALPHA, S.THETA, S.Q)
