@@ -58,7 +58,15 @@ from aircraft.f16_viper import (
     make_fdm,
 )
 from aircraft.f16_viper import stock_root as _stock_root
-from aircraft.plant import PlantDiverged, PlantState, SurfaceLimits, Trim, TrimError, Wind
+from aircraft.plant import (
+    PlantDiverged,
+    PlantInfo,
+    PlantState,
+    SurfaceLimits,
+    Trim,
+    TrimError,
+    Wind,
+)
 from aircraft.states import DEG, N_U, U_MAX, U_MIN, S, U
 
 #: Envelope checked every step. The aero tables span alpha -10..45 deg and beta -30..30 deg;
@@ -106,6 +114,8 @@ class JSBSimPlant:
     """The JSBSim F-16 truth plant (:class:`aircraft.plant.Plant`)."""
 
     name = "jsbsim"
+    #: every state; alpha within the aerodynamic tables (JSBSim's F-16 data end at -10, 45 deg)
+    info = PlantInfo("f16-6dof", tuple(S), alpha_range_deg=(-10.0, 45.0))
 
     def __init__(self, dt_s: float = 0.01) -> None:
         self.dt_s = float(dt_s)

@@ -34,7 +34,15 @@ from __future__ import annotations
 import numpy as np
 
 from aircraft import linear_models as lm
-from aircraft.plant import PlantDiverged, PlantState, SurfaceLimits, Trim, TrimError, Wind
+from aircraft.plant import (
+    PlantDiverged,
+    PlantInfo,
+    PlantState,
+    SurfaceLimits,
+    Trim,
+    TrimError,
+    Wind,
+)
 from aircraft.states import DEG, N_U, N_X, U_MAX, U_MIN, S, U
 
 THRUST_SPAN_LB = lm.THRUST_MAX_LB - lm.THRUST_MIN_LB
@@ -54,6 +62,7 @@ class LinearPlant:
     """The 7-state F-16 longitudinal model at 500 ft/s, 15 000 ft, flown at a fixed step."""
 
     name = "linear"
+    info = PlantInfo("f16-longitudinal", (S.VT, S.ALPHA, S.THETA, S.Q, S.H, S.PA))
 
     def __init__(
         self,

@@ -33,6 +33,7 @@ linear stand-in of that order, slightly conservative.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -265,3 +266,45 @@ def with_actuators(A: np.ndarray, B: np.ndarray, lag_rad_s: float = 20.2,
         Aa[n + i, n + i] = -lag_rad_s
         Ba[n + i, j] = lag_rad_s
     return Aa, Ba
+
+
+#: The frozen pull-up grid, defined once for every design that schedules over a pull-up (the
+#: LQR's gains, the LMPC's prediction models): alphas (deg) at the trim's airspeed and at
+#: fractions of it, since a pull-up bleeds speed (30 deg of alpha from 500 ft/s ends near
+#: 300 ft/s in 5 s).
+PULLUP_ALPHAS_DEG = (0.0, 8.0, 12.0, 16.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0)
+PULLUP_VT_FRACTIONS = (0.6, 0.8, 1.0)
+
+
+def pullup_grid(trim_x: np.ndarray, trim_u: np.ndarray, alphas_deg=PULLUP_ALPHAS_DEG,
+                vt_fractions=PULLUP_VT_FRACTIONS
+                ) -> Iterator[tuple[float, Iterator[tuple[np.ndarray, np.ndarray]]]]:
+    """The frozen pull-up points about a trim: ``(vt_fps, points)`` per airspeed, slowest
+    first, each ``points`` the frozen points ``(x, u)`` in the order of ``alphas_deg``.
+
+    A point is :meth:`JSBSimModel.frozen_point` at alpha and the trim's Vt times the fraction
+    (the trim's throttle and altitude: the pitch rate and elevator that hold alpha still at
+    gamma = 0); a design linearises it (:func:`linearize`). The trim's own airspeed is always
+    a row; in it the alpha within 1 deg of the trim's is skipped (the trim is that point, and
+    a design has it already). Alphas beyond the elevator's authority are skipped: the row ends
+    before them.
+
+    Found lazily, in this order: JSBSim's ``f`` carries state from one evaluation to the next
+    at the 1e-15 level, so a design that interleaves its linearisations with the search keeps
+    its numbers (and its runs' logs) to the bit only if the order stays.
+    """
+    m = model()
+
+    def row(x_ref: np.ndarray, own: bool) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        for a in alphas_deg:
+            if own and abs(a * DEG - trim_x[S.ALPHA]) < 1.0 * DEG:
+                continue
+            try:
+                yield m.frozen_point(x_ref, trim_u, a * DEG)
+            except ValueError:
+                continue
+
+    for frac in sorted(set(vt_fractions) | {1.0}):
+        x_ref = np.array(trim_x, float)
+        x_ref[S.VT] = trim_x[S.VT] * frac
+        yield float(x_ref[S.VT]), row(x_ref, frac == 1.0)

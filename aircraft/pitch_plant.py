@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from aircraft import linear_models as lm
-from aircraft.plant import PlantDiverged, PlantState, SurfaceLimits, Trim, Wind
+from aircraft.plant import PlantDiverged, PlantInfo, PlantState, SurfaceLimits, Trim, Wind
 from aircraft.states import N_U, N_X, S, U
 
 #: Where the model's states [alpha, theta, q] and input (elevator) sit in the project's vectors.
@@ -26,6 +26,7 @@ class PitchPlant:
     """Model (4.7) flown by the bridge (see the module docstring)."""
 
     name = "pitch"
+    info = PlantInfo("pitch", PITCH_STATES)
 
     def __init__(self, dt_s: float = 0.01) -> None:
         self.dt_s = float(dt_s)

@@ -3,6 +3,9 @@
 A plant owns its actuators: it takes a *command* vector in the project's input ordering
 (:mod:`aircraft.states`), rate-limits and lags it, clips it to the limits in force (which
 faults may move every step) and integrates one fixed step. The bridge never sees inside.
+
+A plant describes itself (:class:`PlantInfo`): the airframe it flies, which a controller's
+design model follows, and the states it models. Code asks that, never the plant's name.
 """
 
 from __future__ import annotations
@@ -12,7 +15,10 @@ from typing import Protocol
 
 import numpy as np
 
-from aircraft.states import U_MAX, U_MIN
+from aircraft.states import STATE_NAMES, U_MAX, U_MIN, S
+
+#: States of the lateral-directional axes: a plant that models them has a lateral axis.
+LATERAL_STATES = (S.BETA, S.PHI, S.PSI, S.P, S.R)
 
 
 @dataclass(frozen=True)
@@ -86,10 +92,38 @@ class Wind:
         return w
 
 
+@dataclass(frozen=True)
+class PlantInfo:
+    """What a plant can fly, known without building it.
+
+    ``airframe`` names the aircraft model the plant simulates; a controller picks its design
+    model by it ("f16-6dof": the nonlinear F-16 with its aero tables, JSBSim's;
+    "f16-longitudinal": the dissertation's linear longitudinal model, 2.4.1.1; "pitch": the
+    3-state pitch model, 4.7), so two plants flying one airframe share every design.
+    ``states``: the states the plant models (the others stay at trim). ``alpha_range_deg``:
+    the alpha its aerodynamic data cover, where a retargeted maneuver must stay (None: not
+    limited).
+    """
+
+    airframe: str
+    states: tuple[S, ...]
+    alpha_range_deg: tuple[float, float] | None = None
+
+    @property
+    def lateral(self) -> bool:
+        """Models the lateral-directional axes (aileron and rudder move something)."""
+        return all(s in self.states for s in LATERAL_STATES)
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return tuple(STATE_NAMES[s] for s in self.states)
+
+
 class Plant(Protocol):
     """A plant flown by the bridge at a fixed step ``dt_s``."""
 
     name: str
+    info: PlantInfo
     dt_s: float
 
     def trim(self, vt_fps: float, h_ft: float) -> Trim:

@@ -46,9 +46,9 @@ from aircraft.linear_plant import LinearPlant  # noqa: E402
 from aircraft.plant import SurfaceLimits, Wind  # noqa: E402
 from aircraft.states import DEG, S  # noqa: E402
 from controllers.base import ControlInput  # noqa: E402
-from controllers.lmpc import (  # noqa: E402
+from controllers.designs import LinearDesign  # noqa: E402
+from controllers.qp import (  # noqa: E402
     SOLVERS,
-    LinearDesign,
     LinearMpc,
     MpcLimits,
     augment,

@@ -14,13 +14,13 @@ from controllers.base import Controller, ControllerContext, Estimator
 #: name -> (one-line description, "module:factory"); factory(ctx) -> Controller.
 CONTROLLERS: dict[str, tuple[str, str]] = {
     "hold": ("holds the trim command (a do-nothing controller, for benchmarks)",
-             "controllers.hold:make_hold"),
+             "controllers.hold:make"),
     "lqr": ("LQR with integral action on the plant linearised about trim, gain-scheduled",
             "controllers.lqr:make"),
     "lmpc": ("linear MPC with integral action (dissertation 1.5.1, 3.3), OSQP",
              "controllers.lmpc:make"),
     "lmpc-fd": ("linear MPC with time-varying fault detection and reconfiguration (ch. 3)",
-                "controllers.lmpc:make_fd"),
+                "controllers.lmpc:make_with_fd"),
     "blocking": ("move-blocking linear MPC (ch. 4): strategy none|fixed|moving|lqr",
                  "controllers.blocking:make"),
 }
@@ -28,7 +28,7 @@ CONTROLLERS: dict[str, tuple[str, str]] = {
 #: name -> (description, "module:factory"); factory(ctx) -> Estimator.
 ESTIMATORS: dict[str, tuple[str, str]] = {
     "passthrough": ("the measurement is the estimate (needs every state measured)",
-                    "controllers.estimators:make_passthrough"),
+                    "controllers.estimators:make"),
 }
 
 #: The estimator a sensor preset gets unless the run names one.

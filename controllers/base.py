@@ -11,8 +11,8 @@ from typing import Protocol
 
 import numpy as np
 
-from aircraft.plant import Trim
-from aircraft.sensors import Measurement
+from aircraft.plant import PlantInfo, Trim
+from aircraft.sensors import Measurement, SensorPreset
 from controllers.reference import Maneuver, ReferenceSchedule
 
 
@@ -63,10 +63,10 @@ class Estimator(Protocol):
 class ControllerContext:
     """What a factory may use to design its controller, all known before the run starts."""
 
-    plant: str  # plant name: the design model follows it ("jsbsim" -> a JSBSim linearisation)
+    plant_info: PlantInfo  # what the plant flies: the design model follows its airframe
     trim: Trim
     period_s: float
     schedule: ReferenceSchedule
     maneuver: Maneuver
-    sensors: str
+    sensors: SensorPreset
     options: dict = field(default_factory=dict)

@@ -35,10 +35,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from aircraft import linear_models as lm
-from aircraft.pitch_plant import PITCH_STATES
-from aircraft.states import DEG, S, U
-from controllers.lmpc import LmpcController, LmpcOptions, MpcLimits, make_lmpc
+from controllers.base import ControllerContext
+from controllers.lmpc import make_lmpc
 
 # --------------------------------------------------------------------------------------------
 # Building and checking blocking matrices
@@ -386,52 +384,6 @@ class BlockingOptions:
         return cls(**mine), rest
 
 
-class PitchDesign:
-    """Design model for the "pitch" plant: model (4.7) in lmpc's design units (degrees).
-
-    States [alpha deg, theta deg, q deg/s], input elevator deg, output theta deg. Scaling
-    every state and the input by the same 180/pi leaves A and B as printed. Limits: Table 4.2,
-    |elevator| <= 15 deg (hard, intersected with the limits in force), |theta| <= 20 deg (an
-    output bound: lmpc holds it hard and frees a penalised slack only when that is
-    infeasible); no rate limit (the chapter has none).
-    """
-
-    outputs = ("theta",)
-    tracked = {"theta": 0}  # noqa: RUF012 - read-only, as lmpc's DesignModel
-    actuator_lags = np.zeros(1)  # no actuator states in (4.7)
-
-    def __init__(self, trim) -> None:
-        self.A, self.B, self.C = lm.PITCH_A.copy(), lm.PITCH_B.copy(), lm.PITCH_C.copy()
-        self.inputs = (U.ELEVATOR,)
-        self.trim = trim
-        self._e = int(U.ELEVATOR)
-        self._x = list(PITCH_STATES)
-
-    def model_state(self, inp, act: np.ndarray) -> np.ndarray:
-        return (inp.x_hat[self._x] - self.trim.x[self._x]) / DEG
-
-    def to_design_input(self, u: np.ndarray) -> np.ndarray:
-        return np.array([(u[self._e] - self.trim.u[self._e]) / DEG])
-
-    measured_actuators = to_design_input
-
-    def to_project_input(self, v: np.ndarray, base: np.ndarray) -> np.ndarray:
-        u = np.array(base, float)
-        u[self._e] = self.trim.u[self._e] + v[0] * DEG
-        return u
-
-    def output_ref(self, signal: str, value: float) -> float:
-        return (value - self.trim.x[S.THETA]) / DEG
-
-    def limits_from(self, lim, period_s: float) -> MpcLimits:
-        e, emax = self._e, lm.PITCH_ELEVATOR_MAX_RAD
-        lo = (max(lim.lower[e], -emax) - self.trim.u[e]) / DEG
-        hi = (min(lim.upper[e], emax) - self.trim.u[e]) / DEG
-        th = lm.PITCH_THETA_MAX_RAD / DEG
-        return MpcLimits(np.array([lo]), np.array([hi]), np.array([-np.inf]),
-                         np.array([np.inf]), np.array([-th]), np.array([th]))
-
-
 class BlockingController:
     """lmpc's linear MPC flown with a blocking schedule: ΔU = (T_k ⊗ I_m) ΔÛ at step k.
 
@@ -526,38 +478,22 @@ def offline_lqr(design, inner, opts: BlockingOptions, schedule, n_rows: int,
                              opts.lqr_qe * np.eye(len(tracked)), np.diag(np.asarray(r, float)))
 
 
-#: lmpc's defaults replaced for the pitch model: section 4.4's horizon 10, the weights of the
-#: reproduction (the dissertation prints none): theta error 1 per deg^2, move 0.1 per deg^2;
-#: the pitch bound's slack penalty and OSQP's settings pinned here so the reproduction does
-#: not move when lmpc retunes its own defaults: a fixed rho-update interval makes OSQP's
-#: iterations (and so the runs) repeatable; its default times them by the setup's wall clock.
-PITCH_LMPC_DEFAULTS = {
-    "P": 10, "N": 10, "q": (1.0,), "r": (0.1,), "slack_weights": (1e4, 1e3),
-    "osqp": {"eps_abs": 1e-4, "eps_rel": 1e-4, "adaptive_rho_interval": 25},
-}
-
-
-def make_blocking(plant_name: str, trim, period_s: float, schedule, maneuver,
+def make_blocking(airframe: str, trim, period_s: float, schedule, maneuver,
                   options: dict | None = None) -> BlockingController:
-    """Build the blocking MPC for a plant ("pitch": model (4.7); "linear", "jsbsim": lmpc's).
+    """Build the blocking MPC for a plant's airframe: lmpc's MPC (its design model and defaults
+    for that airframe, :func:`controllers.lmpc.make_lmpc`) flown with a blocking schedule.
 
     ``options``: :class:`BlockingOptions` fields plus any lmpc option (P, N, q, r, preview...).
     """
     bopts, rest = BlockingOptions.split(dict(options or {}))
-    if plant_name == "pitch":
-        design = PitchDesign(trim)
-        lopts = LmpcOptions.from_dict({**PITCH_LMPC_DEFAULTS, **rest})
-        inner = LmpcController(design, period_s, lopts, trim.u, schedule)
-    else:
-        inner = make_lmpc(plant_name, trim, period_s, schedule, rest)
-        design = inner.design
+    inner = make_lmpc(airframe, trim, period_s, schedule, rest)
     n_steps = round(maneuver.duration_s / period_s)
-    sch = build_schedule(design, inner, bopts, schedule, n_steps, period_s, trim.u)
+    sch = build_schedule(inner.design, inner, bopts, schedule, n_steps, period_s, trim.u)
     return BlockingController(inner, sch, period_s, prebuild=bopts.prebuild,
                               shift_warm_start=bopts.shift_warm_start)
 
 
-def make(ctx) -> BlockingController:
-    """Registry factory ("blocking"): ``ctx`` is a controllers.ControllerContext."""
-    return make_blocking(ctx.plant, ctx.trim, ctx.period_s, ctx.schedule, ctx.maneuver,
-                         ctx.options)
+def make(ctx: ControllerContext) -> BlockingController:
+    """The registry's factory ("blocking")."""
+    return make_blocking(ctx.plant_info.airframe, ctx.trim, ctx.period_s, ctx.schedule,
+                         ctx.maneuver, ctx.options)

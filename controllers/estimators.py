@@ -1,12 +1,13 @@
-"""State estimators. The UKF of the NMPC chapters joins this module."""
+"""The estimator that needs no model: the measurement is the estimate. (Estimators with a model,
+such as the UKF of the NMPC chapters, get modules of their own.)"""
 
 from __future__ import annotations
 
 import numpy as np
 
-from aircraft.sensors import Measurement, preset
+from aircraft.sensors import Measurement
 from aircraft.states import STATE_NAMES
-from controllers.base import Diagnostics
+from controllers.base import ControllerContext, Diagnostics
 
 
 class Passthrough:
@@ -18,12 +19,13 @@ class Passthrough:
         return meas.x, Diagnostics()
 
 
-def make_passthrough(ctx) -> Passthrough:
-    measured = preset(ctx.sensors).measured
+def make(ctx: ControllerContext) -> Passthrough:
+    """The registry's factory ("passthrough")."""
+    measured = ctx.sensors.measured
     missing = [n for i, n in enumerate(STATE_NAMES) if i not in measured]
     if missing:
         raise ValueError(
-            f"sensor preset {ctx.sensors!r} does not measure {', '.join(missing)}; the "
+            f"sensor preset {ctx.sensors.name!r} does not measure {', '.join(missing)}; the "
             "passthrough estimator needs every state: use --sensors full or truth, or an "
             "estimator that reconstructs the rest"
         )

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import ControlInput, Diagnostics
+from controllers.base import ControlInput, ControllerContext, Diagnostics
 
 
 class Hold:
@@ -17,5 +17,6 @@ class Hold:
         return self.u, Diagnostics()
 
 
-def make_hold(ctx) -> Hold:
+def make(ctx: ControllerContext) -> Hold:
+    """The registry's factory ("hold")."""
     return Hold(ctx.trim.u)

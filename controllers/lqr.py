@@ -60,9 +60,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
+from aircraft.linearize import PULLUP_ALPHAS_DEG, PULLUP_VT_FRACTIONS, linearize, pullup_grid
 from aircraft.plant import Trim
 from aircraft.states import DEG, N_U, U_MAX, U_MIN, S, U
-from controllers.base import ControlInput, Diagnostics
+from controllers.base import ControlInput, ControllerContext, Diagnostics
 from controllers.reference import ReferenceSchedule
 
 #: Design states (indices into the project state) and integrated outputs.
@@ -87,10 +88,12 @@ _R = {U.THROTTLE: 0.3, U.ELEVATOR: 5.0 * DEG, U.AILERON: 10.0 * DEG, U.RUDDER: 1
 #: proportional part's job; integrating its transient would only wind up and overshoot.
 INTEGRATION_BAND = 3.0 * DEG
 
-#: The schedule's grid (27 points + the trim). A finer one (-5..40 deg by 4-5, 4 airspeeds)
-#: flew the pull-ups within 0.1 s and 0.3 % of these; a coarser one (every 10 deg) lost ~0.1 s.
-DEFAULT_ALPHAS_DEG = (0.0, 8.0, 12.0, 16.0, 20.0, 25.0, 30.0, 35.0, 40.0)
-DEFAULT_VT_FRACTIONS = (0.6, 0.8, 1.0)
+#: The schedule's grid: the frozen pull-up grid up to 40 deg (27 points + the trim). A finer
+#: one (-5..40 deg by 4-5, 4 airspeeds) flew the pull-ups within 0.1 s and 0.3 % of these; a
+#: coarser one (every 10 deg) lost ~0.1 s. The grid's 45 deg point is the LMPC's, for its
+#: 45 deg holds; the LQR's runs were measured without it (above 40 deg it holds 40's gains).
+DEFAULT_ALPHAS_DEG = tuple(a for a in PULLUP_ALPHAS_DEG if a <= 40.0)
+DEFAULT_VT_FRACTIONS = PULLUP_VT_FRACTIONS
 #: Bandwidth of the alpha command shaping (rad/s; critically damped, 10-90 % rise 3.36 / w).
 DEFAULT_REF_FILTER = 3.0
 #: Share of the shaped alpha rate fed forward into the pitch-rate operating point. All of it
@@ -168,28 +171,18 @@ def design_schedule(trim: Trim, period_s: float, alphas_deg=DEFAULT_ALPHAS_DEG,
                     ) -> list[list[GainPoint]]:
     """Gain points: one row per airspeed (the trim's and fractions of it, highest last), each
     a list sorted by alpha. The trim's row holds the trim itself and frozen pull-up points at
-    ``alphas_deg``; the slower rows hold frozen points only (a pull-up bleeds speed: 30 deg of
-    alpha from 500 ft/s ends near 300 ft/s in 5 s). Unscheduled: the trim point alone."""
-    from aircraft.linearize import model
-
-    m = model()
+    ``alphas_deg`` (:func:`aircraft.linearize.pullup_grid`); the slower rows hold frozen points
+    only. Unscheduled: the trim point alone."""
+    vt = float(trim.x[S.VT])
+    grid = pullup_grid(trim.x, trim.u, alphas_deg, vt_fractions) if scheduled else [(vt, [])]
     rows = []
-    fracs = sorted(set(vt_fractions) | {1.0}) if scheduled else [1.0]
-    for frac in fracs:
-        x_ref = trim.x.copy()
-        x_ref[S.VT] = trim.x[S.VT] * frac
-        pts = [(trim.x.copy(), trim.u.copy())] if frac == 1.0 else []
-        if scheduled:
-            for a in alphas_deg:
-                if frac == 1.0 and abs(a * DEG - trim.x[S.ALPHA]) < 1.0 * DEG:
-                    continue
-                try:
-                    pts.append(m.frozen_point(x_ref, trim.u, a * DEG))
-                except ValueError:
-                    continue  # beyond the elevator's authority: the row ends before it
+    for row_vt, frozen in grid:
+        # the trim's own airspeed has the trim as a point
+        pts = [(trim.x.copy(), trim.u.copy())] if row_vt == vt else []
+        pts += list(frozen)
         row = []
         for x0, u0 in sorted(pts, key=lambda p: p[0][S.ALPHA]):
-            lin = m.linearize(x0, u0)
+            lin = linearize(x0, u0)
             K, rho = lqr_gain(*design_model(lin.A, lin.B, period_s))
             if not rho < 1.0:
                 raise RuntimeError(
@@ -376,6 +369,9 @@ def make_lqr(trim: Trim, period_s: float, schedule: ReferenceSchedule,
     return LQRController(trim, period_s, rows, trim.x[S.VT], wf)
 
 
-def make(ctx) -> LQRController:
-    """Registry factory (:data:`controllers.CONTROLLERS`)."""
+def make(ctx: ControllerContext) -> LQRController:
+    """The registry's factory ("lqr"): designs on the JSBSim F-16 (airframe "f16-6dof") only."""
+    if ctx.plant_info.airframe != "f16-6dof":
+        raise ValueError(f"the LQR is designed on the JSBSim F-16 (airframe f16-6dof), not "
+                         f"airframe {ctx.plant_info.airframe!r}")
     return make_lqr(ctx.trim, ctx.period_s, ctx.schedule, ctx.options)

@@ -213,7 +213,7 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     plant = make_plant(cfg.plant, dt)
     trim = plant.trim(vt, alt)
     schedule = ReferenceSchedule(man, trim.x)
-    ctx = ControllerContext(cfg.plant, trim, cfg.control_period_s, schedule, man, cfg.sensors,
+    ctx = ControllerContext(plant.info, trim, cfg.control_period_s, schedule, man, sensors.preset,
                             dict(cfg.controller_options))
     controller = make_controller(cfg.controller, ctx)
     estimator = make_estimator(est, ctx)

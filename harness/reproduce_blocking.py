@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from aircraft.states import DEG, U, state_index
-from controllers.blocking import PITCH_LMPC_DEFAULTS, fixed_blocking_matrix, matrix_to_blocks
+from controllers.blocking import fixed_blocking_matrix, matrix_to_blocks
+from controllers.lmpc import AIRFRAME_DEFAULTS
 from harness.plots import pyplot, save_figure
 
 #: Section 4.4's reported figures: rise time s, settling time s, overshoot %, compute s (the
@@ -179,7 +180,7 @@ def reproduce(out_dir: Path = Path("logs/blocking"), e_th: float = 1e-3,
                             PITCH_PERIOD_S, "theta", strat, repeats))
     # "blocking 3 consecutive inputs" read as Table 4.1 draws it: the first move free, then
     # blocks of 3 ((1, 3, 3, 3) at N = 10)
-    n = int((options or {}).get("N", PITCH_LMPC_DEFAULTS["N"]))
+    n = int((options or {}).get("N", AIRFRAME_DEFAULTS["pitch"]["N"]))
     lengths = [1, *matrix_to_blocks(fixed_blocking_matrix(n - 1, min(3, n - 1)))] if n > 1 else [1]
     table41 = measure("pitch", "pitch-step", {"strategy": "fixed", "blocks": lengths,
                                              **(options or {})},

@@ -16,7 +16,7 @@ from aircraft.plant import SurfaceLimits
 from aircraft.states import DEG, S, U
 from controllers.base import ControlInput
 from controllers.fault_detect import FaultDetector, FdOptions
-from controllers.lmpc import SOLVERS, LinearMpc, MpcLimits, augment
+from controllers.qp import SOLVERS, LinearMpc, MpcLimits, augment
 from harness.bridge import RunConfig, run
 from harness.log import read_run
 
