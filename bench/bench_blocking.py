@@ -31,7 +31,7 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from harness.reproduce_blocking import PITCH_PERIOD_S, fly, summarise  # noqa: E402
+from harness.studies.blocking import PITCH_PERIOD_S, fly, summarise  # noqa: E402
 
 DETERMINISTIC: dict = {}  # lmpc fixes OSQP's rho-update interval itself (repeatable iterations)
 CASES = {

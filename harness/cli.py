@@ -320,7 +320,7 @@ def cmd_recover(a: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- main
 
 def _add_lmpc(sub: argparse._SubParsersAction) -> None:
-    from harness.reproduce_lmpc import add_subcommand
+    from harness.studies.lmpc import add_subcommand
 
     add_subcommand(sub)
 
@@ -404,7 +404,7 @@ def cmd_analyze(a: argparse.Namespace) -> int:
 
 
 def _add_blocking(sub: argparse._SubParsersAction) -> None:
-    from harness.reproduce_blocking import add_subcommand
+    from harness.studies.blocking import add_subcommand
 
     add_subcommand(sub)
 

@@ -123,7 +123,7 @@ DEG = np.pi / 180
 def pitch_runs(tmp_path_factory):
     """Section 4.4's runs (about 0.3 s each): name -> (summary, RunData)."""
     from harness.log import read_run
-    from harness.reproduce_blocking import fly, summarise
+    from harness.studies.blocking import fly, summarise
 
     out = tmp_path_factory.mktemp("blocking")
     runs = {}
@@ -242,7 +242,7 @@ def test_mimo_blocking_on_the_linear_f16_keeps_the_unblocked_performance(tmp_pat
     # lmpc's two-input (throttle, elevator) MPC on the linear F-16 flying pullup: the LQR
     # blocking at e_th = 1e-4 uses ~8 of 20 variables per step and tracks alpha as well as the
     # unblocked MPC (RMS error within 1 %, settling within 0.05 s); limits hold throughout.
-    from harness.reproduce_blocking import fly, summarise
+    from harness.studies.blocking import fly, summarise
 
     s = {}
     for name, o in (("none", {"strategy": "none"}), ("lqr", {"strategy": "lqr", "e_th": 1e-4})):
@@ -256,7 +256,7 @@ def test_mimo_blocking_on_the_linear_f16_keeps_the_unblocked_performance(tmp_pat
 
 
 def test_reproduce_command_prints_the_table_and_writes_figures_4_1_to_4_6(tmp_path, capsys):
-    from harness.reproduce_blocking import main
+    from harness.studies.blocking import main
 
     assert main(["reproduce", "--out", str(tmp_path), "--repeats", "1"]) == 0
     out = capsys.readouterr().out

@@ -333,7 +333,7 @@ REPRO_TOL = {"rise_time_s": 0.2, "settling_time_s": 0.5, "overshoot_pct": 3.0}
 
 def test_reproduction_of_chapters_2_and_3_from_the_logs(tmp_path):
     """The one-command reproduction: metrics from the MCAP logs beside the dissertation's."""
-    from harness.reproduce_lmpc import metrics_within, reproduce
+    from harness.studies.lmpc import metrics_within, reproduce
 
     res = reproduce(tmp_path, plots=False)
     assert metrics_within(res, REPRO_TOL) == []
@@ -383,7 +383,7 @@ def test_detector_replayed_on_a_log_matches_the_loop(tmp_path):
     """The detection sweep replays the FD on logs of runs flown without it: its first
     detection must be the one the in-loop FD makes (until then the FD does not act)."""
     from controllers.fault_detect import FdOptions
-    from harness.reproduce_lmpc import STALL_TOML, TS_S, detection_first, fault_binds_at
+    from harness.studies.lmpc import STALL_TOML, TS_S, detection_first, fault_binds_at
 
     fault = tmp_path / "stall.toml"
     fault.write_text(STALL_TOML)

@@ -15,8 +15,8 @@ Three things, each flown through the bridge into MCAP logs and measured from the
   (lmpc on the "linear" plant, the ``pullup`` maneuver): compute saved and performance lost
   against the unblocked MPC.
 
-Command line: ``viper blocking {reproduce,sweep,sweep-rel,mimo}`` once the lead wires
-:func:`add_subcommand`; until then ``python -m harness.reproduce_blocking {reproduce,...}``.
+Command line: ``viper blocking {reproduce,sweep,sweep-rel,mimo}`` (or
+``python -m harness.studies.blocking {reproduce,...}``).
 """
 
 from __future__ import annotations
@@ -516,7 +516,7 @@ def cmd_blocking(a: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m harness.reproduce_blocking")
+    p = argparse.ArgumentParser(prog="python -m harness.studies.blocking")
     add_subcommand(p.add_subparsers(dest="command", required=True))
     a = p.parse_args(["blocking", *(argv if argv is not None else __import__("sys").argv[1:])])
     return a.func(a)

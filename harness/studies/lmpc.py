@@ -4,9 +4,9 @@ One command flies the three runs through the bridge (plant "linear", sensors "tr
 their MCAP logs back, computes the metrics with :mod:`harness.metrics` and prints them beside
 the dissertation's:
 
-    PYTHONPATH=. python -m harness.reproduce_lmpc          # or: viper lmpc reproduce
-    PYTHONPATH=. python -m harness.reproduce_lmpc jsbsim   # JSBSim pull-up 30-45 deg, LQR/LMPC/FD
-    PYTHONPATH=. python -m harness.reproduce_lmpc detection  # FD delay / false alarms sweep
+    PYTHONPATH=. python -m harness.studies.lmpc          # or: viper lmpc reproduce
+    PYTHONPATH=. python -m harness.studies.lmpc jsbsim   # JSBSim pull-up 30-45 deg, LQR/LMPC/FD
+    PYTHONPATH=. python -m harness.studies.lmpc detection  # FD delay / false alarms sweep
 
 1. chapter 2 (2.4.3.3): alpha +60 deg at 1 s, back at 6 s, Table 2.3 limits; the dissertation
    reports a settling time of about 1.5 s (no other number);
@@ -445,7 +445,7 @@ def cmd_lmpc(a: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m harness.reproduce_lmpc")
+    p = argparse.ArgumentParser(prog="python -m harness.studies.lmpc")
     add_subcommand(p.add_subparsers(dest="command", required=True))
     argv = list(argv if argv is not None else __import__("sys").argv[1:])
     if not argv or argv[0] not in ("reproduce", "jsbsim", "detection"):
