@@ -14,25 +14,17 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
+from aircraft import sensors
 from aircraft.model import F16Model
-from aircraft.states import N_X, STATE_NAMES, S, U, state_index
-
-#: Sensor presets: which states are measured.
-SENSOR_PRESETS: dict[str, tuple[str, ...]] = {
-    "full": STATE_NAMES,
-    "alpha-psi": ("alpha", "psi"),  # dissertation ch. 5.3
-}
+from aircraft.states import N_X, S, U
 
 LONGITUDINAL = (S.VT, S.ALPHA, S.THETA, S.Q)
 LATERAL = (S.BETA, S.PHI, S.P, S.R)
 
 
 def output_matrix(preset: str) -> np.ndarray:
-    """C of a sensor preset (rows: measured states)."""
-    if preset not in SENSOR_PRESETS:
-        raise ValueError(f"unknown sensor preset {preset!r}; allowed: {sorted(SENSOR_PRESETS)}")
-    idx = [state_index(n) for n in SENSOR_PRESETS[preset]]
-    return np.eye(N_X)[idx]
+    """C of a sensor preset (:mod:`aircraft.sensors`; rows: its measured states)."""
+    return np.eye(N_X)[list(sensors.preset(preset).measured)]
 
 
 def linearise(model: F16Model, x0: np.ndarray, u0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -223,6 +215,6 @@ def closed_loop(a: np.ndarray, b: np.ndarray, k: np.ndarray) -> np.ndarray:
     return a - b @ np.asarray(k)
 
 
-__all__ = ["SENSOR_PRESETS", "U", "closed_loop", "controllability_rank", "discretise",
+__all__ = ["U", "closed_loop", "controllability_rank", "discretise",
            "lie_observability", "linearise", "modes", "n_alpha", "observability_rank",
            "output_matrix"]

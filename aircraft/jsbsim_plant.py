@@ -473,7 +473,7 @@ class JSBSimPlant:
 
 
 def make_plant(dt_s: float = 0.01) -> JSBSimPlant:
-    """Factory for the plant registry."""
+    """The JSBSim F-16 at plant step ``dt_s`` (the registry builds the class itself)."""
     return JSBSimPlant(dt_s)
 
 

@@ -1,6 +1,7 @@
 """Sensors: which states a controller gets to see, and with how much noise.
 
-Presets (``viper run --sensors NAME``):
+Presets (``viper run --sensors NAME``; registered, with the estimator each gets, in
+:mod:`harness.registry`):
 
 - ``full``: a realistic full set: air data (Vt, alpha, beta), rate gyros (p, q, r), attitude
   (phi, theta, psi), baro altitude, engine power, and surface position sensors.
@@ -45,20 +46,16 @@ class Measurement:
 @dataclass(frozen=True)
 class SensorPreset:
     name: str
-    description: str
     measured: tuple[S, ...]
     state_std: np.ndarray  # (N_X,)
     surface_std: np.ndarray  # (N_U,)
 
 
-PRESETS: dict[str, SensorPreset] = {
-    "full": SensorPreset("full", "air data, gyros, attitude, altitude, engine, surfaces; noisy",
-                         tuple(S), _FULL_STD, _SURFACE_STD),
-    "alpha-psi": SensorPreset("alpha-psi", "alpha and psi only (dissertation 5.3), surfaces",
-                              (S.ALPHA, S.PSI), _FULL_STD, _SURFACE_STD),
-    "truth": SensorPreset("truth", "every state, no noise", tuple(S),
-                          np.zeros(N_X), np.zeros(N_U)),
-}
+PRESETS: dict[str, SensorPreset] = {p.name: p for p in (
+    SensorPreset("full", tuple(S), _FULL_STD, _SURFACE_STD),
+    SensorPreset("alpha-psi", (S.ALPHA, S.PSI), _FULL_STD, _SURFACE_STD),
+    SensorPreset("truth", tuple(S), np.zeros(N_X), np.zeros(N_U)),
+)}
 
 
 def preset(name: str) -> SensorPreset:

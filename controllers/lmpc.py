@@ -241,8 +241,3 @@ def make(ctx: ControllerContext, fd: bool = False) -> LmpcController:
     """The registry's factory: ``lmpc``, and ``lmpc-fd`` with ``fd=True`` bound."""
     return make_lmpc(ctx.plant_info.airframe, ctx.trim, ctx.period_s, ctx.schedule,
                      ctx.options, fd)
-
-
-def make_with_fd(ctx: ControllerContext) -> LmpcController:
-    """Until the registry binds ``fd=True`` itself."""
-    return make(ctx, fd=True)

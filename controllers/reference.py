@@ -26,6 +26,11 @@ class Reference:
     offsets: tuple[float, ...]  # added to the trim value where ``values`` is None
     interp: str = "step"
 
+    @property
+    def moves(self) -> bool:
+        """The reference changes during the maneuver (not one value, or "trim", throughout)."""
+        return len(set(zip(self.values, self.offsets, strict=True))) > 1
+
     def resolve(self, trim_value: float) -> tuple[np.ndarray, np.ndarray]:
         """Breakpoint times and values with "trim" replaced by ``trim_value``."""
         pairs = zip(self.values, self.offsets, strict=True)
@@ -43,6 +48,12 @@ class Maneuver:
     references: dict[str, Reference]
     criteria: dict[str, float] = field(default_factory=dict)
     source: str = ""
+
+    @property
+    def steered(self) -> tuple[str, ...]:
+        """The signals whose reference moves: what a controller must track to fly this. One
+        held at a constant (the pull-up's beta = phi = 0) the trim can hold by itself."""
+        return tuple(s for s, r in self.references.items() if r.moves)
 
     def with_target(self, signal: str, target: float) -> Maneuver:
         """A copy whose non-trim breakpoints of ``signal`` are replaced by ``target`` (rad)."""

@@ -27,30 +27,11 @@ from typing import Protocol
 
 import numpy as np
 
-from aircraft.plant import Plant, PlantDiverged, PlantState, SurfaceLimits, Wind
-from aircraft.sensors import Sensors, preset
+from aircraft.plant import PlantDiverged, PlantState, SurfaceLimits, Wind
 from aircraft.states import DEG, N_U
-from controllers import (
-    CONTROLLERS,
-    DEFAULT_ESTIMATOR,
-    ESTIMATORS,
-    ControllerContext,
-    load_factory,
-    make_controller,
-    make_estimator,
-)
-from controllers.base import ControlInput, Diagnostics
+from controllers.base import ControlInput, ControllerContext, Diagnostics
 from controllers.reference import ReferenceSchedule
-from harness import faults, maneuvers
-
-PLANTS = {
-    "jsbsim": ("the JSBSim F-16 with direct actuators (truth plant)",
-               "aircraft.jsbsim_plant:JSBSimPlant"),
-    "linear": ("the dissertation's F-16 longitudinal model at 500 ft/s, 15000 ft (2.4.1.1)",
-               "aircraft.linear_plant:LinearPlant"),
-    "pitch": ("the 3-state pitch model (4.7) of chapter 4, 5000 m, 128.2 m/s",
-              "aircraft.pitch_plant:PitchPlant"),
-}
+from harness import faults, maneuvers, registry
 
 
 class Sink(Protocol):
@@ -114,10 +95,6 @@ def steps_per_period(plant_rate_hz: float, control_period_s: float) -> int:
     return round(k)
 
 
-def make_plant(name: str, dt_s: float) -> Plant:
-    return load_factory(PLANTS, "plant", name)(dt_s=dt_s)
-
-
 def default_log_path(cfg: RunConfig) -> Path:
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
     return Path("logs") / f"{Path(cfg.maneuver).stem}-{cfg.controller}-{cfg.plant}-{stamp}.mcap"
@@ -176,20 +153,15 @@ def _config_meta(cfg: RunConfig, k: int, trim_x: np.ndarray, trim_u: np.ndarray)
 def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False) -> RunResult:
     """Fly one run; always returns with the log finalised (see the module docstring).
 
-    Configuration errors (unknown names, bad numbers, a failed trim) raise ``ValueError`` or
-    ``TrimError`` before anything is written. Once the log is open nothing escapes but
+    Configuration errors (unknown names, bad numbers, a combination that cannot fly: see
+    :func:`harness.registry.check`, a failed trim) raise ``ValueError`` or ``TrimError``
+    before anything is written. Once the log is open nothing escapes but
     ``KeyboardInterrupt``, re-raised after the log is closed.
     """
-    for kind, name, table in (("plant", cfg.plant, PLANTS), ("controller", cfg.controller,
-                              CONTROLLERS), ("estimator", cfg.estimator, ESTIMATORS)):
-        if name is not None and name not in table:
-            raise ValueError(f"unknown {kind} {name!r}; allowed: {', '.join(table)}")
-    preset(cfg.sensors)  # an unknown preset fails here, by name
-    est = cfg.estimator or DEFAULT_ESTIMATOR[cfg.sensors]
-    if est not in ESTIMATORS:
-        raise ValueError(f"sensor preset {cfg.sensors!r} needs the {est!r} estimator, which this "
-                         f"build does not have; estimators: {', '.join(ESTIMATORS)} (use "
-                         "--sensors full or truth)")
+    for kind, name in (("plant", cfg.plant), ("controller", cfg.controller),
+                       ("sensors", cfg.sensors), ("estimator", cfg.estimator)):
+        if name is not None:
+            registry.get(kind, name)  # an unknown name fails here, first
     dt = 1.0 / cfg.plant_rate_hz
     k = steps_per_period(cfg.plant_rate_hz, cfg.control_period_s)
     if cfg.delay_periods not in (0, 1):
@@ -198,25 +170,27 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     if cfg.target_deg is not None:
         if "alpha" not in man.references:
             raise ValueError(f"maneuver {man.name!r} has no alpha reference to retarget")
-        if not -10.0 <= cfg.target_deg <= 45.0 and cfg.plant == "jsbsim":
+        lo, hi = registry.plant_info(cfg.plant).alpha_range_deg or (-math.inf, math.inf)
+        if not lo <= cfg.target_deg <= hi:
             raise ValueError(f"alpha target {cfg.target_deg} deg is outside the aerodynamic "
-                             "tables; allowed: -10..45 deg")
+                             f"tables; allowed: {lo:g}..{hi:g} deg")
         man = man.with_target("alpha", cfg.target_deg * DEG)
+    est = registry.check(man, cfg.controller, cfg.plant, cfg.sensors, cfg.estimator)
     duration = man.duration_s if cfg.duration_s is None else cfg.duration_s
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"duration {duration} s must be a positive number")
     vt = man.vt_fps if cfg.vt_fps is None else cfg.vt_fps
     alt = man.alt_ft if cfg.alt_ft is None else cfg.alt_ft
     fault = faults.load(cfg.fault) if cfg.fault else None
-    sensors = Sensors(cfg.sensors, cfg.seed)
+    sensors = registry.build("sensors", cfg.sensors, seed=cfg.seed)
 
-    plant = make_plant(cfg.plant, dt)
+    plant = registry.build("plant", cfg.plant, dt_s=dt)
     trim = plant.trim(vt, alt)
     schedule = ReferenceSchedule(man, trim.x)
     ctx = ControllerContext(plant.info, trim, cfg.control_period_s, schedule, man, sensors.preset,
                             dict(cfg.controller_options))
-    controller = make_controller(cfg.controller, ctx)
-    estimator = make_estimator(est, ctx)
+    controller = registry.build("controller", cfg.controller, ctx)
+    estimator = registry.build("estimator", est, ctx)
 
     from harness.log import RunLog, versions
 

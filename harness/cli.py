@@ -13,7 +13,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from aircraft.states import DEG, display_unit, to_display
+from aircraft.states import DEG, STATE_NAMES, display_unit, to_display
 
 EXIT_USAGE = 2
 EXIT_ABORTED = 3
@@ -50,14 +50,13 @@ def _finite(text: str) -> float:
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
-    from aircraft.sensors import PRESETS
-    from controllers import CONTROLLERS
-    from harness.bridge import PLANTS
+    from harness.registry import names
 
     p = sub.add_parser("run", help="fly a maneuver headless and write its MCAP log")
     p.add_argument("maneuver", help="shipped maneuver name (see `viper list`) or a .toml file")
-    p.add_argument("--controller", default="lqr", help=f"one of: {', '.join(CONTROLLERS)}")
-    p.add_argument("--plant", default="jsbsim", help=f"one of: {', '.join(PLANTS)}")
+    p.add_argument("--controller", default="lqr",
+                   help=f"one of: {', '.join(names('controller'))}")
+    p.add_argument("--plant", default="jsbsim", help=f"one of: {', '.join(names('plant'))}")
     p.add_argument("--out", type=Path, help="log path (default logs/<maneuver>-...mcap)")
     p.add_argument("--duration", type=_positive(float), help="seconds (default: the maneuver's)")
     p.add_argument("--vt", type=_positive(float), help="trim true airspeed, ft/s")
@@ -65,7 +64,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--target-deg", type=_finite, help="alpha target of the maneuver, deg")
     p.add_argument("--seed", type=int, default=0, help="seeds sensor noise and turbulence")
     p.add_argument("--fault", help="shipped fault schedule (see `viper list`) or a .toml file")
-    p.add_argument("--sensors", default="full", help=f"one of: {', '.join(PRESETS)}")
+    p.add_argument("--sensors", default="full", help=f"one of: {', '.join(names('sensors'))}")
     p.add_argument("--estimator", help="default: the sensor preset's")
     p.add_argument("--plant-rate", type=_positive(float), default=100.0, help="Hz (>= 100)")
     p.add_argument("--control-period", type=_positive(float), default=0.02,
@@ -243,9 +242,9 @@ def _add_trim(sub: argparse._SubParsersAction) -> None:
 
 def cmd_trim(a: argparse.Namespace) -> int:
     from aircraft.states import INPUT_NAMES, STATE_NAMES
-    from harness.bridge import make_plant
+    from harness import registry
 
-    t = make_plant(a.plant, 0.01).trim(a.vt, a.alt)
+    t = registry.build("plant", a.plant, dt_s=0.01).trim(a.vt, a.alt)
     out = {
         "vt_fps": a.vt, "alt_ft": a.alt,
         "state": {n: float(v) for n, v in zip(STATE_NAMES, t.x, strict=True)},
@@ -268,35 +267,67 @@ def cmd_trim(a: argparse.Namespace) -> int:
 
 
 def _add_list(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("list", help="maneuvers, controllers, plants, faults, sensor presets")
+    p = sub.add_parser("list", help="maneuvers, controllers, estimators, plants, faults, sensor "
+                       "presets, sinks, studies, and what fits what")
+    p.add_argument("--json", action="store_true", help="the same as one JSON object")
     p.set_defaults(func=cmd_list)
 
 
 def cmd_list(a: argparse.Namespace) -> int:
-    from aircraft.sensors import PRESETS
-    from controllers import CONTROLLERS, ESTIMATORS
-    from harness import faults, maneuvers
-    from harness.bridge import PLANTS
+    from harness import faults, maneuvers, registry
 
-    print("maneuvers:")
+    reg = registry.describe()
+    man = {}
     for n in maneuvers.available():
-        print(f"  {n:14} {maneuvers.load(n).description}")
-    print("controllers:")
-    for n, (d, _) in CONTROLLERS.items():
-        print(f"  {n:14} {d}")
-    print("estimators:")
-    for n, (d, _) in ESTIMATORS.items():
-        print(f"  {n:14} {d}")
-    print("plants:")
-    for n, (d, _) in PLANTS.items():
-        print(f"  {n:14} {d}")
-    print("faults:")
-    for n in faults.available():
-        print(f"  {n:22} {faults.load(n).description}")
-    print("sensor presets:")
-    for n, p in PRESETS.items():
-        print(f"  {n:14} {p.description}")
+        m = maneuvers.load(n)
+        man[n] = {"description": m.description, "steers": list(m.steered),
+                  "flown_by": [list(cp) for cp in registry.flown_by(m)]}
+    data = {"maneuvers": man, "controllers": reg["controller"], "estimators": reg["estimator"],
+            "plants": reg["plant"],
+            "faults": {n: {"description": faults.load(n).description}
+                       for n in faults.available()},
+            "sensor presets": reg["sensors"], "sinks": reg["sink"], "studies": reg["study"]}
+    if a.json:
+        print(json.dumps(data, indent=2))
+        return 0
+    for section, items in data.items():
+        print(f"{section}:")
+        w = 22 if section == "faults" else 14
+        for n, d in items.items():
+            print(f"  {n:{w}} {d['description']}")
+            fit = _fits(section, d)
+            if fit:
+                print(f"  {'':{w}} {fit}")
     return 0
+
+
+def _fits(section: str, d: dict) -> str:
+    """The second line of a `viper list` item: what it fits ("" for nothing to say)."""
+    if section == "maneuvers":
+        by_c: dict[str, list[str]] = {}
+        for c, p in d["flown_by"]:
+            by_c.setdefault(c, []).append(p)
+        flown = "; ".join(f"{c} on {', '.join(ps)}" for c, ps in by_c.items())
+        return f"steers {', '.join(d['steers'])}; flown by: {flown or 'nothing registered'}"
+    if section == "controllers":
+        if not any(d["tracks"].values()):
+            return "any plant; tracks nothing (flies open loop)"
+        by_t: dict[tuple[str, ...], list[str]] = {}
+        for p, t in d["tracks"].items():
+            by_t.setdefault(tuple(t), []).append(p)
+        on = "; ".join(f"{', '.join(t)} on {', '.join(ps)}" for t, ps in by_t.items())
+        return f"tracks {on}; " + ("lateral" if d["lateral"] else "longitudinal only")
+    if section == "estimators":
+        return f"sensor presets: {', '.join(d['sensors'])}"
+    if section == "plants":
+        states = "every state" if len(d["states"]) == len(STATE_NAMES) else ", ".join(d["states"])
+        rng = d["alpha_range_deg"]
+        alpha = "" if rng is None else f"; alpha {rng[0]:g}..{rng[1]:g} deg"
+        return f"airframe {d['airframe']}; models {states}{alpha}"
+    if section == "sensor presets":
+        missing = "" if d["estimator_available"] else " (not in this build)"
+        return f"estimator {d['estimator']}{missing}"
+    return ""
 
 
 def _add_recover(sub: argparse._SubParsersAction) -> None:
@@ -318,12 +349,6 @@ def cmd_recover(a: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- main
-
-def _add_lmpc(sub: argparse._SubParsersAction) -> None:
-    from harness.studies.lmpc import add_subcommand
-
-    add_subcommand(sub)
-
 
 #: Subcommands whose own parser lives in their module: ``viper <words> ARGS`` calls
 #: ``module:main(ARGS)``. Dispatched before argparse, which cannot hand options on untouched.
@@ -403,15 +428,17 @@ def cmd_analyze(a: argparse.Namespace) -> int:
     return 0
 
 
-def _add_blocking(sub: argparse._SubParsersAction) -> None:
-    from harness.studies.blocking import add_subcommand
+def _add_studies(sub: argparse._SubParsersAction) -> None:
+    """``viper <study> ...``: each registered study adds its own subcommand."""
+    from harness import registry
 
-    add_subcommand(sub)
+    for name in registry.names("study"):
+        registry.load("study", name)(sub)
 
 
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_run, _add_replay, _add_metrics, _add_plot, _add_trim, _add_list, _add_recover, _add_lmpc,
-    _add_blocking, _add_analyze, _add_surrogates,
+    _add_run, _add_replay, _add_metrics, _add_plot, _add_trim, _add_list, _add_recover,
+    _add_studies, _add_analyze, _add_surrogates,
 ]
 
 

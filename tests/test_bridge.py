@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import controllers
+from harness import registry
 from harness.bridge import RunConfig, run
 from harness.log import read_run
 from tests import stub_controllers
@@ -17,8 +17,9 @@ def stub(monkeypatch):
 
     def register(action: str, at_s: float) -> str:
         name = f"stub-{action}"
-        entry = ("test", f"tests.stub_controllers:{name}")
-        monkeypatch.setitem(controllers.CONTROLLERS, name, entry)
+        entry = registry.Entry("controller", name, "test", f"tests.stub_controllers:{name}",
+                               tracks={registry.ANY: ()})
+        monkeypatch.setitem(registry.ENTRIES, ("controller", name), entry)
         monkeypatch.setattr(stub_controllers, name, stub_controllers.make(action, at_s),
                             raising=False)
         return name
