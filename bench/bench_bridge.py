@@ -41,6 +41,7 @@ from aircraft.jsbsim_plant import JSBSimPlant  # noqa: E402
 from aircraft.plant import SurfaceLimits, Wind  # noqa: E402
 from harness.bridge import RunConfig, run  # noqa: E402
 from harness.log import RunLog, versions  # noqa: E402
+from harness.topics import PLANT, TOPICS  # noqa: E402
 
 DT = 0.01  # the bridge's default plant rate, 100 Hz
 VT, ALT = 500.0, 15000.0
@@ -64,7 +65,7 @@ class _StepClock:
         self.first = self.last = (0.0, 0.0)
 
     def write(self, topic: str, t_s: float, msg: dict) -> None:
-        if topic == "/plant":
+        if topic == PLANT:
             if self.n == 0:
                 self.first = _clocks()
             elif self.n == self.steps:
@@ -183,8 +184,7 @@ def main() -> int:
               f"{c['log_us']:4.1f} | {w['log_us']:4.1f}   ratio {c['ratio']:4.2f} | "
               f"{w['ratio']:4.2f}", flush=True)
 
-    n_rec = {t: sum(1 for r in rec.records if r[0] == t) for t in ("/plant", "/control",
-                                                                   "/events")}
+    n_rec = {t: sum(1 for r in rec.records if r[0] == t) for t in TOPICS}
     summary: dict = {"target": 2.0, "records_per_run": n_rec}
     for clock in ("cpu", "wall"):
         ratios = [r[clock]["ratio"] for r in rows]

@@ -27,8 +27,9 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from harness.log import PLANT, RunLog, _dumps_std, encode  # noqa: E402
+from harness.log import RunLog, _dumps_std, encode  # noqa: E402
 from harness.mcap_file import McapFile  # noqa: E402
+from harness.topics import PLANT  # noqa: E402
 
 
 def _plant_msg(rng: np.random.Generator) -> dict:
@@ -78,7 +79,7 @@ def main() -> int:
             buf = io.BytesIO()
             w = Writer(buf, chunk_size=128 * 1024, compression=comp)
             w.start()
-            cid = w.register_channel("/plant", "json", w.register_schema("p", "jsonschema", b"{}"))
+            cid = w.register_channel(PLANT, "json", w.register_schema("p", "jsonschema", b"{}"))
             t0 = time.thread_time()
             for k in range(n):
                 w.add_message(cid, k * 10_000_000, data, k * 10_000_000)
@@ -92,7 +93,7 @@ def main() -> int:
         def case() -> float:
             path = tmp / f"own_{comp or 'none'}.mcap"
             f = McapFile(path, comp)
-            cid = f.add_channel("/plant", "json", 0)
+            cid = f.add_channel(PLANT, "json", 0)
             t0 = time.thread_time()
             for k in range(n):
                 f.add_message(cid, k * 10_000_000, data)

@@ -26,6 +26,7 @@ from pathlib import Path
 from harness.bridge import RunConfig, run
 from harness.log import iter_records
 from harness.rerun_view import RerunSink, recording_name, replay, rerun_binary
+from harness.topics import CONTROL, WALL_CLOCK_FIELDS
 
 
 def _cfg(args: argparse.Namespace, out: Path) -> RunConfig:
@@ -44,11 +45,11 @@ def _timed_run(args, out: Path, sink_factory=None) -> tuple[float, float]:
 
 
 def _sim_records(path: Path) -> list:
-    """A log's messages without the one wall-clock field (solve_time_s differs run to run)."""
+    """A log's messages without the wall-clock fields (they differ run to run)."""
     out = []
     for topic, t, msg in iter_records(path):
-        if topic == "/control":
-            msg = {k: v for k, v in msg.items() if k != "solve_time_s"}
+        if topic == CONTROL:
+            msg = {k: v for k, v in msg.items() if k not in WALL_CLOCK_FIELDS}
         out.append((topic, t, msg))
     return out
 
@@ -113,7 +114,7 @@ def main() -> int:
                for i in range(args.repeats) for m in modes)
     if reproducible:
         print(f"  MCAP messages identical with and without the Rerun sink (all but the "
-              f"wall-clock solve_time_s): {same}")
+              f"wall-clock times): {same}")
     else:  # then a difference says nothing about the sink
         print("  MCAP identity not checked: the log-only runs already differ among themselves "
               f"(the {args.controller} controller is not bit-reproducible run to run)")

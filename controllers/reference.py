@@ -100,3 +100,8 @@ class ReferenceSchedule:
 
     def at(self, t_s: float) -> dict[str, float]:
         return {s: self._scalar(s, t_s) for s in self.signals}
+
+    def breakpoints(self) -> dict[str, dict]:
+        """Every reference as resolved: signal -> interp, times (s), values (code units)."""
+        return {s: {"interp": "linear" if linear else "step", "times_s": list(t),
+                    "values": list(v)} for s, (t, v, linear) in self._tables.items()}

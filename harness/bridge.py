@@ -3,8 +3,9 @@
 One run, in order, every plant step ``i`` (t = i * dt):
 
 1. if ``i % k == 0``: sensors sample the truth, the estimator updates, the controller
-   computes; its command is held (zero-order hold) from now, or from the next control step
-   when a one-period computation delay is modelled;
+   computes (the bridge times both calls on the wall clock, so compute figures never rest on
+   a controller's own account); its command is held (zero-order hold) from now, or from the
+   next control step when a one-period computation delay is modelled;
 2. the faults give the limits in force; the plant advances one step with the held command;
 3. every record goes to every sink (the MCAP log always; Rerun when asked).
 
@@ -30,8 +31,9 @@ import numpy as np
 from aircraft.plant import PlantDiverged, PlantState, SurfaceLimits, Wind
 from aircraft.states import DEG, N_U
 from controllers.base import ControlInput, ControllerContext, Diagnostics
-from controllers.reference import ReferenceSchedule
+from controllers.reference import Maneuver, ReferenceSchedule
 from harness import faults, maneuvers, registry
+from harness.topics import CONTROL, EVENTS, PLANT
 
 
 class Sink(Protocol):
@@ -109,13 +111,18 @@ def plant_record(s: PlantState, u_cmd: np.ndarray, lim: SurfaceLimits) -> dict:
     }
 
 
-def control_record(inp: ControlInput, meas_x: np.ndarray, u: np.ndarray, d: Diagnostics) -> dict:
+def control_record(inp: ControlInput, meas_x: np.ndarray, u: np.ndarray, d: Diagnostics,
+                   ed: Diagnostics, controller_s: float, estimator_s: float) -> dict:
+    """The /control record: what the controller saw and commanded, its diagnostics ``d``, the
+    estimator's ``ed``, and the two calls' wall-clock times as the bridge measured them."""
     # NaN (not measured) stays NaN here: the log writes it as JSON null, Rerun as a gap.
     return {
         "t_s": inp.t_s, "meas_x": meas_x.tolist(), "meas_surfaces": inp.surfaces.tolist(),
         "x_hat": inp.x_hat.tolist(), "ref": inp.ref, "u_cmd": u.tolist(),
-        "solve_time_s": d.solve_time_s, "iterations": d.iterations, "status": d.status,
+        "solve_time_s": d.solve_time_s, "controller_time_s": controller_s,
+        "estimator_time_s": estimator_s, "iterations": d.iterations, "status": d.status,
         "cost": None if d.cost != d.cost else d.cost, "extra": d.extra,
+        "estimator_status": ed.status, "estimator_extra": ed.extra,
     }
 
 
@@ -130,7 +137,7 @@ class _Sinks:
             s.write(topic, t_s, msg)
 
     def event(self, t_s: float, kind: str, text: str) -> None:
-        self.write("/events", t_s, {"t_s": t_s, "kind": kind, "text": text})
+        self.write(EVENTS, t_s, {"t_s": t_s, "kind": kind, "text": text})
 
     def close(self, outcome: dict) -> None:
         errors = []
@@ -143,11 +150,22 @@ class _Sinks:
             raise errors[0]
 
 
-def _config_meta(cfg: RunConfig, k: int, trim_x: np.ndarray, trim_u: np.ndarray) -> dict:
+def _config_meta(cfg: RunConfig, k: int, trim_x: np.ndarray, trim_u: np.ndarray,
+                 estimator: str, airframe: str) -> dict:
     meta = {key: (str(v) if isinstance(v, Path) else v) for key, v in asdict(cfg).items()}
     meta.update(steps_per_control=k, trim_x=trim_x.tolist(), trim_u=trim_u.tolist(),
-                start_utc=datetime.now(UTC).isoformat(timespec="seconds"))
+                start_utc=datetime.now(UTC).isoformat(timespec="seconds"),
+                estimator_used=estimator, airframe=airframe)
     return meta
+
+
+def maneuver_meta(man: Maneuver, schedule: ReferenceSchedule, vt_fps: float,
+                  alt_ft: float, duration_s: float) -> dict:
+    """The maneuver as flown (the log's "maneuver" metadata): its references resolved with
+    the trim, in the code's units (rad, ft/s, ft), and its success criteria."""
+    return {"name": man.name, "description": man.description, "source": man.source,
+            "duration_s": duration_s, "vt_fps": vt_fps, "alt_ft": alt_ft,
+            "references": schedule.breakpoints(), "criteria": dict(man.criteria)}
 
 
 def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False) -> RunResult:
@@ -196,7 +214,8 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
 
     path = Path(cfg.out) if cfg.out else default_log_path(cfg)
     path.parent.mkdir(parents=True, exist_ok=True)
-    log = RunLog(path, _config_meta(cfg, k, trim.x, trim.u), versions())
+    log = RunLog(path, _config_meta(cfg, k, trim.x, trim.u, est, plant.info.airframe), versions(),
+                 metadata={"maneuver": maneuver_meta(man, schedule, vt, alt, duration)})
     sinks = _Sinks([log, *extra_sinks])
 
     n_steps = round(duration / dt)
@@ -209,19 +228,24 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     # the single-sink case writes straight to the log.
     write = sinks.sinks[0].write if len(sinks.sinks) == 1 else sinks.write
     realtime, delayed, period = cfg.realtime, bool(cfg.delay_periods), cfg.control_period_s
+    clock = time.perf_counter
     try:
         state = plant.reset(trim, cfg.wind, cfg.seed)
         sinks.event(0.0, "run_start", f"{man.name} with {cfg.controller} on {cfg.plant}, "
                     f"trim Vt {vt:g} ft/s, h {alt:g} ft, seed {cfg.seed}")
-        write("/plant", 0.0, plant_record(state, u_hold, lim))
+        write(PLANT, 0.0, plant_record(state, u_hold, lim))
         for i in range(n_steps):
             t = i * dt
             if i % k == 0:
-                c0 = time.perf_counter()
+                c0 = clock()
                 meas = sensors.measure(state)
-                x_hat, _ = estimator.step(meas, u_hold)
+                e0 = clock()
+                x_hat, ediag = estimator.step(meas, u_hold)
+                e1 = clock()
                 inp = ControlInput(t, x_hat, meas.surfaces, schedule.at(t), u_hold.copy())
+                c1 = clock()
                 u_new, diag = controller.step(inp)
+                c2 = clock()
                 u_new = np.array(u_new, float)  # a copy: the controller may reuse its array
                 if u_new.shape != (N_U,) or not math.isfinite(sum(u_new.tolist())):
                     raise FloatingPointError(f"controller {cfg.controller} returned command "
@@ -230,18 +254,21 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
                     u_hold, u_next = u_next, u_new
                 else:
                     u_hold = u_new
-                write("/control", t, control_record(inp, meas.x, u_new, diag))
+                write(CONTROL, t, control_record(inp, meas.x, u_new, diag, ediag, c2 - c1,
+                                                 e1 - e0))
+                for kind, text in ediag.events:
+                    sinks.event(t, kind, text)
                 for kind, text in diag.events:
                     sinks.event(t, kind, text)
                 n_ctrl += 1
                 if realtime:
-                    misses += (time.perf_counter() - c0) > period
+                    misses += (clock() - c0) > period
             if fault is not None:
                 lim = fault.limits(t, state.surfaces)
                 for kind, text in fault.transitions(t):
                     sinks.event(t, kind, text)
             state = plant.step(u_hold, lim)
-            write("/plant", state.t_s, plant_record(state, u_hold, lim))
+            write(PLANT, state.t_s, plant_record(state, u_hold, lim))
             if realtime:
                 lag = (wall0 + (i + 1) * dt) - time.perf_counter()
                 if lag > 0:

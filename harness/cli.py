@@ -200,9 +200,12 @@ def cmd_metrics(a: argparse.Namespace) -> int:
     if lv is not None:
         print(f"limit violations: {lv['count']} samples, {lv['duration_s']:.2f} s")
     if c is not None:
-        print(f"compute per control step: median {c['solve_time_median_ms']:.3f} ms, max "
-              f"{c['solve_time_max_ms']:.3f} ms over {c['control_steps']} steps; "
-              f"status {json.dumps(c['status'])}")
+        print(f"compute per control step (timed by the {c['timed_by']}): median "
+              f"{_fmt(c['solve_time_median_ms'])} ms, max {_fmt(c['solve_time_max_ms'])} ms over "
+              f"{c['control_steps']} steps; status {json.dumps(c['status'])}")
+        if c["estimator_time_median_ms"] is not None:
+            print(f"estimator per control step: median {_fmt(c['estimator_time_median_ms'])} ms, "
+                  f"max {_fmt(c['estimator_time_max_ms'])} ms")
     for name, r in m.get("criteria", {}).items():
         print(f"criterion {name}: {_fmt(r['value'])} vs {r['limit']:g} "
               f"{'passed' if r['passed'] else 'FAILED'}  ({r['what']})")

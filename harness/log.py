@@ -2,8 +2,11 @@
 
 Format (fixed, see the common brief): JSON message encoding, one jsonschema per channel, one
 message per record, ``log_time = publish_time = simulated time in ns``. Topics :data:`PLANT`
-(every plant step), :data:`CONTROL` (every control step), :data:`EVENTS`. Metadata records
-``"run"`` and ``"versions"`` at open, ``"outcome"`` at close. MCAP metadata values are
+(every plant step), :data:`CONTROL` (every control step), :data:`EVENTS` (named once, in
+:mod:`harness.topics`). Metadata records ``"run"``, ``"versions"`` and ``"maneuver"`` (the
+maneuver as flown: its references resolved with the trim, in the code's units, and its
+criteria, so a log stays meaningful after its TOML file is edited) at open, ``"outcome"`` at
+close. MCAP metadata values are
 str -> str, so every value is stored as its JSON text (``"pullup"`` is stored as ``'"pullup"'``)
 and decoded again on reading: the round trip is exact and unambiguous.
 
@@ -49,16 +52,15 @@ from mcap.records import (
 
 from aircraft.states import INPUT_NAMES, INPUT_UNITS, N_U, N_X, STATE_NAMES, STATE_UNITS
 from harness.mcap_file import DEFAULT_CHUNK_BYTES, DEFAULT_CHUNK_S, McapFile
+from harness.topics import CONTROL, EVENTS, PLANT, TOPICS
 
 try:  # fast path: C encoder with numpy support, NaN/inf -> null by itself
     import orjson as _orjson
 except ImportError:  # pragma: no cover - exercised only where orjson is missing
     _orjson = None
 
-PLANT = "/plant"
-CONTROL = "/control"
-EVENTS = "/events"
-TOPICS = (PLANT, CONTROL, EVENTS)
+__all__ = ["CONTROL", "EVENTS", "PLANT", "TOPICS", "RunData", "RunLog", "encode", "iter_records",
+           "read_metadata", "read_run", "recover", "versions"]
 
 
 # ------------------------------------------------------------------------------------ schemas
@@ -118,7 +120,12 @@ CONTROL_SCHEMA: dict[str, Any] = {
                            "(rad, ft/s, ft, ...), e.g. {\"alpha\": 0.52}",
         },
         "u_cmd": _vec(N_U, "command issued " + _U_DESC),
-        "solve_time_s": _num("wall-clock time of the controller's step, s"),
+        "solve_time_s": _num("wall-clock time of the controller's step, s, as the controller "
+                             "reports it"),
+        "controller_time_s": _num("wall-clock time of the controller's step call, s, timed by "
+                                  "the bridge"),
+        "estimator_time_s": _num("wall-clock time of the estimator's step call, s, timed by "
+                                 "the bridge"),
         "iterations": {"type": ["integer", "null"], "description": "solver iterations"},
         "status": {"type": "string", "description": "ok, fallback, infeasible, max_iter, ..."},
         "cost": _num("optimal cost, controller-defined units." + _NULL_NOTE),
@@ -127,7 +134,15 @@ CONTROL_SCHEMA: dict[str, Any] = {
             "additionalProperties": {"type": ["number", "null"]},
             "description": "controller-specific diagnostics, name -> value",
         },
+        "estimator_status": {"type": "string", "description": "the estimator's: ok, ..."},
+        "estimator_extra": {
+            "type": "object",
+            "additionalProperties": {"type": ["number", "null"]},
+            "description": "estimator-specific diagnostics, name -> value",
+        },
     },
+    # The bridge writes every property; the last four joined later, so logs written before
+    # lack them and they are not required (readers take them as NaN / "" / {}).
     "required": [
         "t_s", "meas_x", "meas_surfaces", "x_hat", "ref", "u_cmd",
         "solve_time_s", "iterations", "status", "cost", "extra",
@@ -308,9 +323,10 @@ class RunLog:
     """The MCAP sink of a run: ``write(topic, t_s, msg)`` per record, ``close(outcome)`` once.
 
     ``run_meta`` (configuration, seed, maneuver, ...) and ``versions`` become the "run" and
-    "versions" metadata at open; ``close`` writes "outcome" (the bridge's dict plus the message
-    counts per topic) and finalises the file. Use it as a context manager, or call ``close`` in a
-    ``finally``: it is idempotent and does not raise because of a bad outcome.
+    "versions" metadata at open, and each of ``metadata`` (name -> dict; the bridge's
+    "maneuver") a record of its own; ``close`` writes "outcome" (the bridge's dict plus the
+    message counts per topic) and finalises the file. Use it as a context manager, or call
+    ``close`` in a ``finally``: it is idempotent and does not raise because of a bad outcome.
 
     ``compression``: "" (none, the default: the fastest, bench/bench_log.py), "lz4" (~0.6 us
     more per message, files ~2.5x smaller) or "zstd" (~1.8 us more, ~4.5x smaller).
@@ -326,6 +342,7 @@ class RunLog:
         compression: str = "",
         chunk_s: float = DEFAULT_CHUNK_S,
         chunk_bytes: int = DEFAULT_CHUNK_BYTES,
+        metadata: dict[str, dict[str, Any]] | None = None,
     ) -> None:
         self.path = Path(path)
         self.closed = False
@@ -338,6 +355,8 @@ class RunLog:
                 self._channel[topic] = self._file.add_channel(topic, "json", sid)
             self._file.add_metadata("run", _meta_encode(run_meta))
             self._file.add_metadata("versions", _meta_encode(versions))
+            for name, record in (metadata or {}).items():
+                self._file.add_metadata(name, _meta_encode(record))
         except BaseException:
             self._file.finish()
             self.closed = True
@@ -403,9 +422,11 @@ class RunData:
 
     ``plant``: "t_s" (n,), "x" (n, 11), "north_ft", "east_ft" (n,), "surfaces", "u_cmd",
     "limits_lower", "limits_upper" (n, 4), "wind_ned_fps" (n, 3).
-    ``control``: "t_s", "solve_time_s", "iterations", "cost" (m,), "meas_x", "x_hat" (m, 11),
-    "meas_surfaces", "u_cmd" (m, 4), "status" (list of m str), "ref" and "extra"
-    (name -> (m,) array, NaN where a step did not carry the name).
+    ``control``: "t_s", "solve_time_s", "controller_time_s", "estimator_time_s", "iterations",
+    "cost" (m,), "meas_x", "x_hat" (m, 11), "meas_surfaces", "u_cmd" (m, 4), "status" and
+    "estimator_status" (lists of m str), "ref", "extra" and "estimator_extra" (name -> (m,)
+    array, NaN where a step did not carry the name). A log written before the bridge timed
+    the steps has NaN timings (and "" estimator status).
     ``events``: the event dicts in time order. ``metadata``: name -> decoded dict.
     """
 
@@ -422,7 +443,8 @@ _PLANT_SHAPES = {
 }
 _CONTROL_SHAPES = {
     "t_s": (), "meas_x": (N_X,), "meas_surfaces": (N_U,), "x_hat": (N_X,), "u_cmd": (N_U,),
-    "solve_time_s": (), "iterations": (), "cost": (),
+    "solve_time_s": (), "controller_time_s": (), "estimator_time_s": (), "iterations": (),
+    "cost": (),
 }
 
 
@@ -488,7 +510,9 @@ def read_run(path: str | os.PathLike[str]) -> RunData:
     ctrl_rows: dict[str, list[Any]] = {k: [] for k in _CONTROL_SHAPES}
     refs: list[dict[str, Any]] = []
     extras: list[dict[str, Any]] = []
+    est_extras: list[dict[str, Any]] = []
     status: list[str] = []
+    est_status: list[str] = []
     events: list[dict[str, Any]] = []
     for topic, t_s, msg in iter_records(path):
         if topic == PLANT:
@@ -499,7 +523,9 @@ def read_run(path: str | os.PathLike[str]) -> RunData:
                 rows.append(t_s if k == "t_s" else msg.get(k))
             refs.append(msg.get("ref") or {})
             extras.append(msg.get("extra") or {})
+            est_extras.append(msg.get("estimator_extra") or {})
             status.append(str(msg.get("status", "")))
+            est_status.append(str(msg.get("estimator_status", "")))
         elif topic == EVENTS:
             events.append(msg)
     plant = {k: _stack(rows, _PLANT_SHAPES[k]) for k, rows in plant_rows.items()}
@@ -508,6 +534,8 @@ def read_run(path: str | os.PathLike[str]) -> RunData:
     control["status"] = status
     control["ref"] = _columns(refs)
     control["extra"] = _columns(extras)
+    control["estimator_status"] = est_status
+    control["estimator_extra"] = _columns(est_extras)
     return RunData(metadata=read_metadata(path), plant=plant, control=control, events=events,
                    path=str(path))
 

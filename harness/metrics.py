@@ -220,17 +220,35 @@ def limit_violations(plant: dict[str, np.ndarray], tol: dict[str, float] | None 
     return out
 
 
+def _finite(control: dict[str, Any], key: str) -> np.ndarray:
+    v = np.asarray(control.get(key, []), float)
+    return v[np.isfinite(v)]
+
+
 def compute_metrics(control: dict[str, Any]) -> dict[str, Any]:
-    """Controller step time (wall clock, ms): median, 95th percentile, max; status counts."""
-    st = np.asarray(control["solve_time_s"], float)
-    st = st[np.isfinite(st)]
-    it = np.asarray(control["iterations"], float)
-    it = it[np.isfinite(it)]
+    """Controller step time (wall clock, ms): median, 95th percentile, max; status counts.
+
+    The times are the bridge's (``controller_time_s``: the wall clock around the controller's
+    step call), so no controller's own account decides a comparison; ``timed_by`` says
+    "bridge", or "controller" for a log written before the bridge timed the steps (its
+    ``solve_time_s``). Beside them: the controller's own median (``reported_median_ms``) and
+    the estimator's step time (``estimator_time_median_ms``, ``estimator_time_max_ms``).
+    """
+    st, own, et = (_finite(control, k) for k in
+                   ("controller_time_s", "solve_time_s", "estimator_time_s"))
+    timed_by = "bridge"
+    if not st.size:
+        st, timed_by = own, "controller"
+    it = _finite(control, "iterations")
     return {
         "control_steps": len(control["status"]),
+        "timed_by": timed_by,
         "solve_time_median_ms": _opt(np.median(st) * 1e3) if st.size else None,
         "solve_time_p95_ms": _opt(np.percentile(st, 95) * 1e3) if st.size else None,
         "solve_time_max_ms": _opt(np.max(st) * 1e3) if st.size else None,
+        "reported_median_ms": _opt(np.median(own) * 1e3) if own.size else None,
+        "estimator_time_median_ms": _opt(np.median(et) * 1e3) if et.size else None,
+        "estimator_time_max_ms": _opt(np.max(et) * 1e3) if et.size else None,
         "iterations_median": _opt(np.median(it)) if it.size else None,
         "status": dict(Counter(control["status"])),
     }
@@ -285,7 +303,8 @@ def run_metrics(run: Any, merge_s: float = MERGE_S) -> dict[str, Any]:
     One entry per tracked signal (each reference in the /control records that names a state,
     e.g. ``"alpha"``) holding :func:`step_metrics` of the true state against the reference
     held between control steps, at the plant rate; then ``limit_violations``, ``compute``,
-    ``events`` (count per kind) and ``outcome`` (the log's outcome status).
+    ``events`` (count per kind), ``outcome`` (the log's outcome status) and ``criteria`` (the
+    logged maneuver's, :func:`check_criteria`).
     """
     plant, control = run.plant, run.control
     t = plant["t_s"]
@@ -308,12 +327,14 @@ def run_metrics(run: Any, merge_s: float = MERGE_S) -> dict[str, Any]:
 
 
 def _maneuver_criteria(run: Any, signals: dict[str, Any]) -> dict[str, Any]:
-    """The logged maneuver's success criteria checked on the run ({} if it states none)."""
-    from harness import maneuvers
-
-    name = run.metadata.get("run", {}).get("maneuver")
-    try:
-        criteria = maneuvers.load(name).criteria if name else {}
-    except ValueError:  # a maneuver file that has moved since the run: nothing to check
-        return {}
-    return check_criteria(criteria, run, signals)
+    """The success criteria the log records (its "maneuver" metadata: the maneuver as flown,
+    not its file, which may have changed since) checked on the run; {} if it states none, or
+    the log predates that record. A criterion this version does not know is reported, not
+    passed."""
+    criteria = run.metadata.get("maneuver", {}).get("criteria", {}) or {}
+    known = {k: float(v) for k, v in criteria.items() if k in CRITERIA}
+    out = check_criteria(known, run, signals)
+    for k in criteria.keys() - known.keys():
+        out[k] = {"what": "unknown to this version of viper", "value": None,
+                  "limit": criteria[k], "passed": False}
+    return out

@@ -14,7 +14,9 @@ entities on the simulated-time timeline ``sim_time``:
                              states as ``truth`` (/plant), ``estimate``, ``measured``,
                              ``reference`` (/control); inputs as ``command`` (held, /plant),
                              ``actual``, ``measured``, ``lower_limit``, ``upper_limit``;
-``plots/solver/*``           solve time (ms), iterations, cost; ``plots/extra/<name>``;
+``plots/solver/*``           solve time (ms, the controller's account), controller and
+                             estimator step times (ms, timed by the bridge), iterations,
+                             cost; ``plots/extra/<name>``;
 ``events``                   the run's events as text log entries.
 
 The world frame is NED in feet with the origin at the local tangent point of the plant:
@@ -47,6 +49,7 @@ import rerun.blueprint as rrb
 from rerun.sinks import spawn as spawn_viewer
 
 from aircraft.states import DEG, INPUT_NAMES, STATE_NAMES, S
+from harness.topics import CONTROL, EVENTS, PLANT
 
 TIMELINE = "sim_time"
 APPLICATION_ID = "viper"
@@ -285,6 +288,10 @@ def make_blueprint(start_ned_ft: np.ndarray, psi0_rad: float) -> rrb.Blueprint:
                        _series_view(inp["aileron"], inp["aileron"]),
                        _series_view(inp["rudder"], inp["rudder"]), name="lateral")
     solver = rrb.Grid(rrb.TimeSeriesView(origin="plots/solver/solve_time_ms", name="solve time ms"),
+                      rrb.TimeSeriesView(origin="plots/solver/controller_time_ms",
+                                         name="controller step ms (bridge)"),
+                      rrb.TimeSeriesView(origin="plots/solver/estimator_time_ms",
+                                         name="estimator step ms (bridge)"),
                       rrb.TimeSeriesView(origin="plots/solver/iterations", name="iterations"),
                       rrb.TimeSeriesView(origin="plots/solver/cost", name="cost"),
                       rrb.TimeSeriesView(origin="plots/extra", name="controller extras"),
@@ -385,19 +392,19 @@ class RerunSink:
             raise RuntimeError("RerunSink.write after close")
         if self.rec is None:
             self._open()
-        if topic == "/plant":
+        if topic == PLANT:
             if not self._blueprint_sent:
                 x = msg["x"]
                 self.rec.send_blueprint(make_blueprint(
                     np.array([msg["north_ft"], msg["east_ft"], -x[S.H]]), x[S.PSI]))
                 self._blueprint_sent = True
             self._plant.append(msg)
-        elif topic == "/control":
+        elif topic == CONTROL:
             # ref and extra may be dicts a controller keeps and updates in place: copy them,
             # as rows wait here until the next flush (the bridge builds the lists afresh)
             self._control.append({**msg, "ref": dict(msg.get("ref") or {}),
                                   "extra": dict(msg.get("extra") or {})})
-        elif topic == "/events":
+        elif topic == EVENTS:
             self._events.append(msg)
         else:
             return
@@ -528,6 +535,8 @@ class RerunSink:
             v = _column([(r.get("ref") or {}).get(name) for r in rows]) * STATE_SCALE[i]
             self._scalars(f"plots/{STATE_PLOTS[i]}/reference", t, v)
         for key, path, scale in (("solve_time_s", "plots/solver/solve_time_ms", 1e3),
+                                 ("controller_time_s", "plots/solver/controller_time_ms", 1e3),
+                                 ("estimator_time_s", "plots/solver/estimator_time_ms", 1e3),
                                  ("iterations", "plots/solver/iterations", 1.0),
                                  ("cost", "plots/solver/cost", 1.0)):
             self._scalars(path, t, _column([r.get(key) for r in rows]) * scale)

@@ -35,3 +35,24 @@ class _Scripted:
 
 def make(action: str, at_s: float):
     return lambda ctx: _Scripted(ctx.trim.u, at_s, action)
+
+
+class _ReportingEstimator:
+    """Passes the measurement through and reports on every step, as a filter would: a
+    counter in ``extra`` and, at ``at_s``, an event."""
+
+    name = "reporting"
+
+    def __init__(self, at_s: float) -> None:
+        self.at_s, self.n = at_s, 0
+
+    def step(self, meas, u_applied):
+        self.n += 1
+        events = [("estimator_reset", f"reset at {meas.t_s:.2f} s")] if (
+            abs(meas.t_s - self.at_s) < 1e-9) else []
+        return meas.x, Diagnostics(status="ok" if meas.t_s < self.at_s else "reset",
+                                   extra={"steps": float(self.n)}, events=events)
+
+
+def make_estimator(at_s: float):
+    return lambda ctx: _ReportingEstimator(at_s)

@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
-from harness import registry
+from aircraft.states import DEG, S
+from harness import maneuvers, registry
 from harness.bridge import RunConfig, run
+from harness.cli import main
 from harness.log import read_run
+from harness.metrics import run_metrics
 from tests import stub_controllers
 
 
@@ -93,3 +98,48 @@ def test_ctrl_c_still_finalises_the_log(tmp_path, stub):
 def test_realtime_mode_paces_to_the_wall_clock(tmp_path):
     res = run(_cfg(tmp_path, duration_s=0.3, realtime=True))
     assert res.wall_s >= 0.3 and res.deadline_misses == 0
+
+
+def test_the_bridge_times_each_step_itself_and_logs_the_estimators_account(tmp_path,
+                                                                          monkeypatch):
+    """controller_time_s is the wall clock around the call, so it can only exceed what the
+    controller measures inside it (the LQR's solve_time_s); the estimator's diagnostics and
+    events land in the log beside the controller's."""
+    entry = registry.Entry("estimator", "reporting", "test", "tests.stub_controllers:reporting",
+                           sensors=("full",))
+    monkeypatch.setitem(registry.ENTRIES, ("estimator", "reporting"), entry)
+    monkeypatch.setattr(stub_controllers, "reporting", stub_controllers.make_estimator(0.2),
+                        raising=False)
+    res = run(_cfg(tmp_path, controller="lqr", estimator="reporting", duration_s=0.5))
+    log = read_run(res.log_path)
+    c = log.control
+    assert np.all(c["controller_time_s"] >= c["solve_time_s"]) and np.all(c["solve_time_s"] > 0)
+    assert np.all(c["estimator_time_s"] > 0)
+    np.testing.assert_array_equal(c["estimator_extra"]["steps"], np.arange(1, 26))
+    assert c["estimator_status"] == ["ok"] * 10 + ["reset"] * 15
+    assert [e["t_s"] for e in log.events if e["kind"] == "estimator_reset"] == [0.2]
+    m = run_metrics(log)["compute"]
+    assert m["timed_by"] == "bridge"
+    assert m["solve_time_median_ms"] == pytest.approx(np.median(c["controller_time_s"]) * 1e3)
+    assert log.metadata["run"]["estimator_used"] == "reporting"
+
+
+def test_the_log_holds_the_maneuver_as_flown(tmp_path, capsys):
+    """The maneuver's references resolved with the trim (rad) and its criteria are in the
+    log: metrics checks the criteria from there, even after the maneuver file changed."""
+    man = tmp_path / "climb-check.toml"
+    man.write_text(maneuvers.SHIPPED_DIR.joinpath("pullup.toml").read_text())
+    out = tmp_path / "run.mcap"
+    assert main(["run", str(man), "--controller", "hold", "--duration", "1",
+                 "--target-deg", "20", "--out", str(out)]) == 0
+    man.write_text(man.read_text().replace("alpha_max_deg = 45.0", "alpha_max_deg = 1.0"))
+    log = read_run(out)
+    flown = log.metadata["maneuver"]
+    alpha0 = log.metadata["run"]["trim_x"][S.ALPHA]
+    assert flown["references"]["alpha"] == {"interp": "step", "times_s": [0.0, 1.0, 6.0],
+                                            "values": [alpha0, 20 * DEG, alpha0]}
+    assert flown["criteria"] == {"alpha_max_deg": 45.0, "settling_time_max_s": 3.0}
+    capsys.readouterr()
+    assert main(["metrics", str(out), "--json"]) == 0
+    c = json.loads(capsys.readouterr().out)["criteria"]
+    assert c["alpha_max_deg"]["limit"] == 45.0 and c["alpha_max_deg"]["passed"]

@@ -331,14 +331,15 @@ def test_viper_run_with_rerun_save_logs_the_same_and_replays_the_same(tmp_path, 
     replay of that log holds what the live stream held."""
     from harness.cli import main
     from harness.log import iter_records
+    from harness.topics import WALL_CLOCK_FIELDS
 
     common = ["run", "pullup", "--plant", plant, "--controller", "hold", "--duration", "2",
               "--fault", "elevator-stall"]
     a, b = tmp_path / "plain.mcap", tmp_path / "streamed.mcap"
     assert main([*common, "--out", str(a)]) == 0
     assert main([*common, "--out", str(b), "--rerun-save", str(tmp_path / "live.rrd")]) == 0
-    def sim(path):  # every record but the one wall-clock field (it differs run to run)
-        return [(tp, t, {k: v for k, v in m.items() if k != "solve_time_s"})
+    def sim(path):  # every record but the wall-clock fields (they differ run to run)
+        return [(tp, t, {k: v for k, v in m.items() if k not in WALL_CLOCK_FIELDS})
                 for tp, t, m in iter_records(path)]
 
     assert sim(a) == sim(b) and len(sim(a)) > 300

@@ -67,7 +67,7 @@ class RunSummary:
     elevator: np.ndarray  # commanded elevator (rad), plant time
     metrics: dict[str, float]
     n_free: np.ndarray  # decision variables per control step
-    step_time_s: np.ndarray  # controller step time per control step (lmpc's solve_time_s)
+    step_time_s: np.ndarray  # controller step time per control step, timed by the bridge
     extra: dict[str, float] = field(default_factory=dict)
 
 
@@ -110,7 +110,7 @@ def summarise(log: Path, label: str, signal: str) -> RunSummary:
     t = d.plant["t_s"]
     tc = d.control["t_s"]
     n_free = d.control["extra"].get("n_free", np.full(len(tc), np.nan))
-    step_time = d.control["solve_time_s"]
+    step_time = d.control["controller_time_s"]  # the bridge's clock, not lmpc's own account
     m["n_free_mean"] = float(np.nanmean(n_free))
     m["n_free_min"] = float(np.nanmin(n_free))
     m["n_free_max"] = float(np.nanmax(n_free))
