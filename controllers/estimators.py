@@ -14,9 +14,12 @@ class Passthrough:
     """The measured state is the estimate; refuses a preset that leaves states unmeasured."""
 
     name = "passthrough"
+    #: It has nothing to report, so one account serves every step (it is on the bridge's hot
+    #: path: a new Diagnostics costs ~0.4 us a step)
+    _nothing = Diagnostics()
 
     def step(self, meas: Measurement, u_applied: np.ndarray) -> tuple[np.ndarray, Diagnostics]:
-        return meas.x, Diagnostics()
+        return meas.x, self._nothing
 
 
 def make(ctx: ControllerContext) -> Passthrough:
