@@ -12,7 +12,7 @@ Cases: ``pitch`` (section 4.4: model (4.7), N = P = 10, 0.1 s, one input) and ``
 (lmpc with its own tuning on the linear F-16, throttle + elevator, 0.02 s, pullup) and
 ``mimo-jsbsim`` (the same on the JSBSim F-16).
 
-    PYTHONPATH=. /work/venv/bin/python bench/bench_blocking.py [--repeats 5] [--case pitch]
+    PYTHONPATH=. python bench/bench_blocking.py [--repeats 5] [--case pitch]
 
 Results go to bench/results/ (git-ignored) as JSON and Markdown.
 """

@@ -14,7 +14,7 @@ The ratio bridge / bare is taken per repeat (the two ran seconds apart, under th
 then its median and worst over the repeats. The target is <= 2. Also reported: the cost of
 the log alone, writing the records of one bridge run again through ``RunLog``.
 
-    PYTHONPATH=. /work/venv/bin/python bench/bench_bridge.py [--repeats 5] [--steps 2000]
+    PYTHONPATH=. python bench/bench_bridge.py [--repeats 5] [--steps 2000]
 
 Results (numbers, the command, versions, machine) go to bench/results/ (git-ignored) as JSON
 and Markdown.

@@ -20,7 +20,7 @@ thread waited for a core; CPU time does not). Targets: ours median <= 0.3 ms at 
 ratio >= 10. Both sides are single-threaded; the machine is shared, so read the ratios, which
 were measured seconds apart under the same load, rather than the absolute numbers.
 
-    PYTHONPATH=. /work/venv/bin/python bench/bench_lmpc.py [--repeats 3] [--stride 10]
+    PYTHONPATH=. python bench/bench_lmpc.py [--repeats 3] [--stride 10]
 
 Results (numbers, the command, versions) go to bench/results/lmpc.{json,md} (git-ignored).
 """
@@ -238,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
     import casadi
     import osqp
 
-    meta = {"command": "PYTHONPATH=. /work/venv/bin/python bench/bench_lmpc.py "
+    meta = {"command": "PYTHONPATH=. python bench/bench_lmpc.py "
             + " ".join(argv if argv is not None else sys.argv[1:]),
             "when": datetime.now(UTC).isoformat(timespec="seconds"),
             "python": platform.python_version(), "osqp": osqp.__version__,

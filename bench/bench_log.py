@@ -7,7 +7,7 @@ log's own chunk writer; no compression, lz4, zstd (both ship with mcap). Each ca
 ``--n`` messages per repeat, cases interleaved, CPU time of this thread; prints the median and
 the worst over the repeats, and bytes per message on disk.
 
-    PYTHONPATH=. /work/venv/bin/python bench/bench_log.py [--n 5000] [--repeats 7]
+    PYTHONPATH=. python bench/bench_log.py [--n 5000] [--repeats 7]
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ Prints the wall time of ``run()`` (setup included: the sink's mesh and static da
 to the baseline (median, worst), and checks that the MCAP logs are the same with and without
 the sink. Then replays the 60 s log to an .rrd file and prints that time.
 
-    PYTHONPATH=. /work/venv/bin/python bench/bench_rerun.py [--duration 60] [--repeats 3]
+    PYTHONPATH=. python bench/bench_rerun.py [--duration 60] [--repeats 3]
         [--controller hold] [--plant jsbsim] [--connect] [--keep]
 """
 
