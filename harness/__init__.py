@@ -1,4 +1,5 @@
-"""The co-simulation harness: bridge, plants' interface, scenarios, sensors, faults, log, CLI."""
+"""The co-simulation harness: registry, bridge, scenarios (maneuvers, faults), log, metrics,
+plots, Rerun view, command line, and the chapter studies."""
 
 import os
 
