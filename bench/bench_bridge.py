@@ -14,7 +14,7 @@ The ratio bridge / bare is taken per repeat (the two ran seconds apart, under th
 then its median and worst over the repeats. The target is <= 2. Also reported: the cost of
 the log alone, writing the records of one bridge run again through ``RunLog``.
 
-    PYTHONPATH=. /work/venv/bin/python bench/bench_bridge.py [--repeats 5] [--steps 2000]
+    PYTHONPATH=. python bench/bench_bridge.py [--repeats 5] [--steps 2000]
 
 Results (numbers, the command, versions, machine) go to bench/results/ (git-ignored) as JSON
 and Markdown.
@@ -38,9 +38,10 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from aircraft.jsbsim_plant import JSBSimPlant  # noqa: E402
+from aircraft.plant import SurfaceLimits, Wind  # noqa: E402
 from harness.bridge import RunConfig, run  # noqa: E402
 from harness.log import RunLog, versions  # noqa: E402
-from harness.plant import SurfaceLimits, Wind  # noqa: E402
+from harness.topics import PLANT, TOPICS  # noqa: E402
 
 DT = 0.01  # the bridge's default plant rate, 100 Hz
 VT, ALT = 500.0, 15000.0
@@ -64,7 +65,7 @@ class _StepClock:
         self.first = self.last = (0.0, 0.0)
 
     def write(self, topic: str, t_s: float, msg: dict) -> None:
-        if topic == "/plant":
+        if topic == PLANT:
             if self.n == 0:
                 self.first = _clocks()
             elif self.n == self.steps:
@@ -183,8 +184,7 @@ def main() -> int:
               f"{c['log_us']:4.1f} | {w['log_us']:4.1f}   ratio {c['ratio']:4.2f} | "
               f"{w['ratio']:4.2f}", flush=True)
 
-    n_rec = {t: sum(1 for r in rec.records if r[0] == t) for t in ("/plant", "/control",
-                                                                   "/events")}
+    n_rec = {t: sum(1 for r in rec.records if r[0] == t) for t in TOPICS}
     summary: dict = {"target": 2.0, "records_per_run": n_rec}
     for clock in ("cpu", "wall"):
         ratios = [r[clock]["ratio"] for r in rows]

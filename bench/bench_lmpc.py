@@ -20,7 +20,7 @@ thread waited for a core; CPU time does not). Targets: ours median <= 0.3 ms at 
 ratio >= 10. Both sides are single-threaded; the machine is shared, so read the ratios, which
 were measured seconds apart under the same load, rather than the absolute numbers.
 
-    PYTHONPATH=. /work/venv/bin/python bench/bench_lmpc.py [--repeats 3] [--stride 10]
+    PYTHONPATH=. python bench/bench_lmpc.py [--repeats 3] [--stride 10]
 
 Results (numbers, the command, versions) go to bench/results/lmpc.{json,md} (git-ignored).
 """
@@ -42,18 +42,18 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from aircraft import linear_models as lm  # noqa: E402
+from aircraft.linear_plant import LinearPlant  # noqa: E402
+from aircraft.plant import SurfaceLimits, Wind  # noqa: E402
 from aircraft.states import DEG, S  # noqa: E402
 from controllers.base import ControlInput  # noqa: E402
-from controllers.lmpc import (  # noqa: E402
+from controllers.designs import LinearDesign  # noqa: E402
+from controllers.qp import (  # noqa: E402
     SOLVERS,
-    LinearDesign,
     LinearMpc,
     MpcLimits,
     augment,
     prediction_matrices,
 )
-from harness.linear_plant import LinearPlant  # noqa: E402
-from harness.plant import SurfaceLimits, Wind  # noqa: E402
 
 TS = 0.02
 Q = np.array([1.0, 0.0, 0.0])
@@ -238,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
     import casadi
     import osqp
 
-    meta = {"command": "PYTHONPATH=. /work/venv/bin/python bench/bench_lmpc.py "
+    meta = {"command": "PYTHONPATH=. python bench/bench_lmpc.py "
             + " ".join(argv if argv is not None else sys.argv[1:]),
             "when": datetime.now(UTC).isoformat(timespec="seconds"),
             "python": platform.python_version(), "osqp": osqp.__version__,

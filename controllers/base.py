@@ -11,16 +11,9 @@ from typing import Protocol
 
 import numpy as np
 
-from harness.plant import SurfaceLimits
-
-
-@dataclass
-class Measurement:
-    """One sensor sample. Arrays are in the project ordering; NaN marks what is not measured."""
-
-    t_s: float
-    x: np.ndarray  # (N_X,) measured states, NaN where the preset has no sensor
-    surfaces: np.ndarray  # (N_U,) measured actuator positions, NaN where not measured
+from aircraft.plant import PlantInfo, SurfaceLimits, Trim
+from aircraft.sensors import Measurement, SensorPreset
+from controllers.reference import Maneuver, ReferenceSchedule
 
 
 @dataclass
@@ -65,7 +58,23 @@ class Estimator(Protocol):
     """Turns measurements (and the commands applied) into a full state estimate."""
 
     name: str
+    #: what it finds the model missing after its last step, by channel (e.g. "q": rad/s^2
+    #: added to q_dot), for offset-free control (dissertation 5.5); empty if it estimates none
+    disturbance: dict[str, float]
 
     def step(self, meas: Measurement, u_applied: np.ndarray) -> tuple[np.ndarray, Diagnostics]:
         """Return the state estimate (N_X,) at ``meas.t_s``."""
         ...
+
+
+@dataclass(frozen=True)
+class ControllerContext:
+    """What a factory may use to design its controller, all known before the run starts."""
+
+    plant_info: PlantInfo  # what the plant flies: the design model follows its airframe
+    trim: Trim
+    period_s: float
+    schedule: ReferenceSchedule
+    maneuver: Maneuver
+    sensors: SensorPreset
+    options: dict = field(default_factory=dict)

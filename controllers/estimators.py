@@ -1,30 +1,35 @@
-"""State estimators. The UKF of the NMPC chapters joins this module."""
+"""The estimator that needs no model: the measurement is the estimate. (Estimators with a model,
+such as the UKF of the NMPC chapters, get modules of their own.)"""
 
 from __future__ import annotations
 
 import numpy as np
 
+from aircraft.sensors import Measurement
 from aircraft.states import STATE_NAMES
-from controllers.base import Diagnostics, Measurement
+from controllers.base import ControllerContext, Diagnostics
 
 
 class Passthrough:
     """The measured state is the estimate; refuses a preset that leaves states unmeasured."""
 
     name = "passthrough"
+    disturbance: dict[str, float] = {}  # noqa: RUF012 - read-only, shared
+    #: It has nothing to report, so one account serves every step (it is on the bridge's hot
+    #: path: a new Diagnostics costs ~0.4 us a step)
+    _nothing = Diagnostics()
 
     def step(self, meas: Measurement, u_applied: np.ndarray) -> tuple[np.ndarray, Diagnostics]:
-        return meas.x, Diagnostics()
+        return meas.x, self._nothing
 
 
-def make_passthrough(ctx) -> Passthrough:
-    from harness.sensors import preset
-
-    measured = preset(ctx.sensors).measured
+def make(ctx: ControllerContext) -> Passthrough:
+    """The registry's factory ("passthrough")."""
+    measured = ctx.sensors.measured
     missing = [n for i, n in enumerate(STATE_NAMES) if i not in measured]
     if missing:
         raise ValueError(
-            f"sensor preset {ctx.sensors!r} does not measure {', '.join(missing)}; the "
+            f"sensor preset {ctx.sensors.name!r} does not measure {', '.join(missing)}; the "
             "passthrough estimator needs every state: use --sensors full or truth, or an "
             "estimator that reconstructs the rest"
         )

@@ -33,14 +33,15 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from aircraft import actuators
+from aircraft.plant import SurfaceLimits
 from aircraft.states import DEG, N_G, N_U, N_X, G, S, U, to_gravity_form
 from controllers import target as tgt
 from controllers.base import ControlInput, Diagnostics
 from controllers.codegen import Buffered, compiled
 from controllers.fault_detect import FaultDetector
+from controllers.nlp import Nlp
 from controllers.prediction import N_XI, PredictionModel, build
 from controllers.rti import CondensedQp, Problem, Shape, StructuredQp
-from harness.plant import SurfaceLimits
 
 NZ = N_XI + N_U
 #: Disturbance channels by name (what the estimator reports), in the prediction model's terms.
@@ -51,7 +52,7 @@ CHANNELS: dict[str, G] = {"alpha": G.ALPHA, "beta": G.BETA, "p": G.P, "q": G.Q, 
 #: Where the limits the NMPC holds come from: the limits in force as the actuators report them,
 #: the nominal ones (Table 5.2), or the chapter-3 fault detector's reconfiguration of them.
 LIMITS = ("reported", "nominal", "detected")
-SOLVERS = ("daqp", "hpipm")
+SOLVERS = ("daqp", "hpipm", "ipopt")
 
 
 @dataclass
@@ -61,7 +62,11 @@ class NmpcOptions:
     N: int = 20
     dt_s: float = 0.05  # shooting interval (the horizon is N * dt_s)
     aero: str = "nn"  # "nn" (the surrogate) | "tables" (JSBSim's, exact)
-    solver: str = "daqp"  # daqp (condensed, move-blocked) | hpipm (sparse, every interval)
+    #: daqp: condensed, move-blocked QP; hpipm: sparse QP, every interval free; ipopt: the
+    #: whole NLP to convergence (the benchmark's baseline)
+    solver: str = "daqp"
+    sqp_iters: int = 1  # 1: real-time iteration; more: SQP until the inputs move < sqp_tol
+    sqp_tol: float = 1e-4  # scaled input change
     solver_options: dict = field(default_factory=dict)  # passed to casadi.conic
     blocks: tuple[int, ...] = (1, 1, 1, 2, 2, 3, 4, 6)  # intervals per input block (daqp)
     offset_free: bool = True  # use the estimator's disturbance (False: the plain NMPC)
@@ -155,15 +160,19 @@ class Nmpc:
         self._lin_next = self._lin.out("xi_next").reshape(N, N_XI)
         self._lin_jac = self._lin.out("jac").reshape(N, NZ, N_XI)  # column-major (N_XI, NZ)
         self._f = f.fn
+        self._weights()
         C, D = _rate_rows()
         shape = Shape(N, N_XI, N_U, C, D)
         so = dict(opts.solver_options)
-        self.qp = (CondensedQp(shape, opts.blocks, so) if opts.solver == "daqp"
-                   else StructuredQp(shape, _SX, _SU, so))
+        if opts.solver == "daqp":
+            self.qp = CondensedQp(shape, opts.blocks, so)
+        elif opts.solver == "hpipm":
+            self.qp = StructuredQp(shape, _SX, _SU, so)
+        else:
+            self._nlp = Nlp(self.model, self.dts, len(self._W[0]), C, D, so)
         self.detector = (FaultDetector.from_dict(opts.fd_options, period_s)
                          if opts.limits == "detected" else None)
         self.nominal = SurfaceLimits()
-        self._weights()
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -201,7 +210,7 @@ class Nmpc:
     # ------------------------------------------------------------------ one step
     def step(self, inp: ControlInput) -> tuple[np.ndarray, Diagnostics]:
         t0 = time.perf_counter()
-        o, N = self.o, self.o.N
+        o = self.o
         events: list[tuple[str, str]] = []
         extra: dict[str, float] = {}
         limits = inp.limits if o.limits == "reported" and inp.limits is not None else self.nominal
@@ -223,23 +232,33 @@ class Nmpc:
         tg = self.target
         # --- warm start: the last plan on the new grid
         xs, us = self._shifted(xi0, inp.u_prev)
-        t_lin = time.perf_counter()
-        self._lin_xi[:] = xs[:-1]
-        self._lin_u[:] = us
-        self._lin_d[:] = d
-        self._lin()
-        jac = self._lin_jac.transpose(0, 2, 1)  # (N, N_XI, NZ)
-        t_qp = time.perf_counter()
-        W, goal = self._cost(tg, phi_r, float(inp.u_prev[U.THROTTLE]))
+        W, goal = self._cost(tg, phi_r)
         rate = actuators.RATE_RAD_S
-        prob = Problem(jac, self._lin_next - xs[1:], xs, us, self._M, W, goal, xi0,
-                       np.asarray(limits.lower, float), np.asarray(limits.upper, float),
-                       -rate, rate)
-        res = self.qp.solve(prob)
-        if res.status != "ok" and __import__("os").environ.get("NMPC_DUMP"):
-            import pickle
-            pickle.dump((prob, self.qp.call.args, res), open("/tmp/failqp.pkl", "wb"))
-            raise RuntimeError("dumped")
+        u_lo, u_hi = np.asarray(limits.lower, float), np.asarray(limits.upper, float)
+        t_lin = 0.0
+        t_qp0 = time.perf_counter()
+        if o.solver == "ipopt":
+            res = self._nlp.solve(xs, us, xi0, d, self._M, W, goal, u_lo, u_hi, -rate, rate)
+            sqp = 1
+        else:  # real-time iteration; more than one iteration is SQP towards convergence
+            for sqp in range(1, o.sqp_iters + 1):  # noqa: B007 - sqp is reported
+                t1 = time.perf_counter()
+                self._lin_xi[:] = xs[:-1]
+                self._lin_u[:] = us
+                self._lin_d[:] = d
+                self._lin()
+                t_lin += time.perf_counter() - t1
+                jac = self._lin_jac.transpose(0, 2, 1)  # (N, N_XI, NZ)
+                prob = Problem(jac, self._lin_next - xs[1:], xs, us, self._M, W, goal, xi0,
+                               u_lo, u_hi, -rate, rate)
+                res = self.qp.solve(prob)
+                if res.status != "ok" or o.sqp_iters == 1:
+                    break
+                moved = float(np.max(np.abs(res.u - us) / _SU))
+                xs, us = res.x, res.u
+                if moved < o.sqp_tol:
+                    break
+        t_qp = time.perf_counter() - t_qp0 - t_lin
         t_end = time.perf_counter()
         status = res.status
         if status == "ok" and np.all(np.isfinite(res.u)):
@@ -257,13 +276,14 @@ class Nmpc:
         self.w, self.u_plan = x_new, u_new
         u = np.clip(u_new[0], limits.lower, limits.upper)
         extra.update({
-            "linearise_s": t_qp - t_lin, "qp_s": t_end - t_qp,
+            "linearise_s": t_lin, "qp_s": t_qp, "sqp_iterations": float(sqp),
             "target_alpha_deg": tg.z[G.ALPHA] / DEG, "target_q_dps": tg.z[G.Q] / DEG,
             "target_elevator_deg": tg.pos[0] / DEG, "target_residual": tg.residual,
             **{f"d_{n}": float(v) for n, v in zip(o.disturbances, d, strict=True)},
         })
         return u, Diagnostics(solve_time_s=time.perf_counter() - t0,
-                              iterations=res.iterations, status=status, cost=res.cost,
+                              iterations=res.iterations if res.iterations >= 0 else sqp,
+                              status=status, cost=res.cost,
                               events=events, extra=extra)
 
     # ------------------------------------------------------------------ pieces
@@ -305,8 +325,7 @@ class Nmpc:
         xs[0] = xi0
         return xs, us
 
-    def _cost(self, tg: tgt.Target, phi_r: float, throttle: float
-              ) -> tuple[np.ndarray, np.ndarray]:
+    def _cost(self, tg: tgt.Target, phi_r: float) -> tuple[np.ndarray, np.ndarray]:
         """Residual weights per node and goals: the target, held over the horizon."""
         N = self.o.N
         M = self._M

@@ -118,7 +118,7 @@ class StructuredQp:
             r0, c0 = k * (nx + ng), k * nz
             for i in range(nx):  # gap rows: [A_k B_k] then -I on x_{k+1}
                 rows += [r0 + i] * nz + [r0 + i]
-                cols += list(range(c0, c0 + nz)) + [c0 + nz + i]
+                cols += [*range(c0, c0 + nz), c0 + nz + i]
                 src += list(range(k * nx * nz + i * nz, k * nx * nz + (i + 1) * nz))
                 src.append(n_jac + k * const_len + i)
             for i in range(ng):

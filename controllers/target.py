@@ -11,14 +11,14 @@ the disturbed model keeps alpha, beta and bank where the reference puts them::
 
 six equations in (p, q, r, elevator, aileron, rudder), solved by Newton from the last target
 (one or two iterations per control step). Then the throttle and engine power that hold the
-speed (or recover it: ``Vt_dot = vt_rate``, ``Pa_dot = 0``), within 0..1 (a 40 deg pull-up bleeds speed at full
-afterburner: the target throttle is then full). Solving the speed apart keeps a saturated
-throttle from bending the moment balance; tracking the target throttle instead of Vt keeps
-the MPC from trading alpha for speed. The bank equation is multiplied by cos(theta), so
-it stays regular through the vertical a pull-up passes, where bank loses its meaning. Surface
-positions are kept within the limits in force; where a limit binds (a stall load) the target
-is the best the limited surfaces can do (least squares), and :attr:`Target.residual` says by
-how much it misses.
+speed or recover it (``Vt_dot = vt_rate``, ``Pa_dot = 0``), within 0..1 (a 40 deg pull-up
+bleeds speed at full afterburner: the target throttle is then full). Solving the speed apart
+keeps a saturated throttle from bending the moment balance; tracking the target throttle
+instead of Vt keeps the MPC from trading alpha for speed. The bank equation is multiplied by
+cos(theta), so it stays regular through the vertical a pull-up passes, where bank loses its
+meaning. Surface positions are kept within the limits in force; where a limit binds (a stall
+load) the target is the best the limited surfaces can do (least squares), and
+:attr:`Target.residual` says by how much it misses.
 """
 
 from __future__ import annotations

@@ -363,11 +363,9 @@ def _std_index(name: str, channels: tuple[str, ...]) -> int:
 
 def make(ctx) -> Ukf:
     """Factory: the UKF for the context's sensor preset."""
-    from harness.sensors import preset
-
-    opts = dict(ctx.options.get("ukf", {})) if isinstance(ctx.options, dict) else {}
-    p = preset(ctx.sensors)
-    channels = tuple(opts.pop("disturbances", DEFAULT_CHANNELS.get(ctx.sensors, ("q", "r"))))
+    opts = dict(ctx.options)
+    p = ctx.sensors
+    channels = tuple(opts.pop("disturbances", DEFAULT_CHANNELS.get(p.name, ("q", "r"))))
     aero = opts.pop("aero", "tables")
     init = opts.pop("initial_std", None)
     if opts:

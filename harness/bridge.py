@@ -3,8 +3,9 @@
 One run, in order, every plant step ``i`` (t = i * dt):
 
 1. if ``i % k == 0``: sensors sample the truth, the estimator updates, the controller
-   computes; its command is held (zero-order hold) from now, or from the next control step
-   when a one-period computation delay is modelled;
+   computes (the bridge times both calls on the wall clock, so compute figures never rest on
+   a controller's own account); its command is held (zero-order hold) from now, or from the
+   next control step when a one-period computation delay is modelled;
 2. the faults give the limits in force; the plant advances one step with the held command;
 3. every record goes to every sink (the MCAP log always; Rerun when asked).
 
@@ -20,36 +21,19 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 
+from aircraft.plant import PlantDiverged, PlantState, SurfaceLimits, Wind
 from aircraft.states import DEG, N_U
-from controllers import (
-    CONTROLLERS,
-    DEFAULT_ESTIMATOR,
-    ESTIMATORS,
-    ControllerContext,
-    load_factory,
-    make_controller,
-    make_estimator,
-)
-from controllers.base import ControlInput, Diagnostics
-from harness import faults, maneuvers
-from harness.plant import Plant, PlantDiverged, PlantState, SurfaceLimits, Wind
-from harness.sensors import Sensors, preset
-
-PLANTS = {
-    "jsbsim": ("the JSBSim F-16 with direct actuators (truth plant)",
-               "aircraft.jsbsim_plant:JSBSimPlant"),
-    "linear": ("the dissertation's F-16 longitudinal model at 500 ft/s, 15000 ft (2.4.1.1)",
-               "harness.linear_plant:LinearPlant"),
-    "pitch": ("the 3-state pitch model (4.7) of chapter 4, 5000 m, 128.2 m/s",
-              "harness.pitch_plant:PitchPlant"),
-}
+from controllers.base import ControlInput, ControllerContext, Diagnostics
+from controllers.reference import Maneuver, ReferenceSchedule
+from harness import faults, maneuvers, registry
+from harness.topics import CONTROL, EVENTS, PLANT
 
 
 class Sink(Protocol):
@@ -84,6 +68,7 @@ class RunConfig:
     #: no controller models (offset-free tests); plants that cannot apply it refuse it
     moment_disturbance_lbsft: tuple[float, float, float] = (0.0, 0.0, 0.0)
     controller_options: dict = field(default_factory=dict)
+    estimator_options: dict = field(default_factory=dict)
     out: Path | None = None  # None: logs/<maneuver>-<controller>-<time>.mcap
 
 
@@ -116,10 +101,6 @@ def steps_per_period(plant_rate_hz: float, control_period_s: float) -> int:
     return round(k)
 
 
-def make_plant(name: str, dt_s: float) -> Plant:
-    return load_factory(PLANTS, "plant", name)(dt_s=dt_s)
-
-
 def default_log_path(cfg: RunConfig) -> Path:
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S")
     return Path("logs") / f"{Path(cfg.maneuver).stem}-{cfg.controller}-{cfg.plant}-{stamp}.mcap"
@@ -134,13 +115,18 @@ def plant_record(s: PlantState, u_cmd: np.ndarray, lim: SurfaceLimits) -> dict:
     }
 
 
-def control_record(inp: ControlInput, meas_x: np.ndarray, u: np.ndarray, d: Diagnostics) -> dict:
+def control_record(inp: ControlInput, meas_x: np.ndarray, u: np.ndarray, d: Diagnostics,
+                   ed: Diagnostics, controller_s: float, estimator_s: float) -> dict:
+    """The /control record: what the controller saw and commanded, its diagnostics ``d``, the
+    estimator's ``ed``, and the two calls' wall-clock times as the bridge measured them."""
     # NaN (not measured) stays NaN here: the log writes it as JSON null, Rerun as a gap.
     return {
         "t_s": inp.t_s, "meas_x": meas_x.tolist(), "meas_surfaces": inp.surfaces.tolist(),
         "x_hat": inp.x_hat.tolist(), "ref": inp.ref, "u_cmd": u.tolist(),
-        "solve_time_s": d.solve_time_s, "iterations": d.iterations, "status": d.status,
+        "solve_time_s": d.solve_time_s, "controller_time_s": controller_s,
+        "estimator_time_s": estimator_s, "iterations": d.iterations, "status": d.status,
         "cost": None if d.cost != d.cost else d.cost, "extra": d.extra,
+        "estimator_status": ed.status, "estimator_extra": ed.extra,
     }
 
 
@@ -155,7 +141,7 @@ class _Sinks:
             s.write(topic, t_s, msg)
 
     def event(self, t_s: float, kind: str, text: str) -> None:
-        self.write("/events", t_s, {"t_s": t_s, "kind": kind, "text": text})
+        self.write(EVENTS, t_s, {"t_s": t_s, "kind": kind, "text": text})
 
     def close(self, outcome: dict) -> None:
         errors = []
@@ -168,30 +154,36 @@ class _Sinks:
             raise errors[0]
 
 
-def _config_meta(cfg: RunConfig, k: int, trim_x: np.ndarray, trim_u: np.ndarray) -> dict:
+def _config_meta(cfg: RunConfig, k: int, trim_x: np.ndarray, trim_u: np.ndarray,
+                 estimator: str, airframe: str) -> dict:
     meta = {key: (str(v) if isinstance(v, Path) else v) for key, v in asdict(cfg).items()}
     meta.update(steps_per_control=k, trim_x=trim_x.tolist(), trim_u=trim_u.tolist(),
-                start_utc=datetime.now(UTC).isoformat(timespec="seconds"))
+                start_utc=datetime.now(UTC).isoformat(timespec="seconds"),
+                estimator_used=estimator, airframe=airframe)
     return meta
+
+
+def maneuver_meta(man: Maneuver, schedule: ReferenceSchedule, vt_fps: float,
+                  alt_ft: float, duration_s: float) -> dict:
+    """The maneuver as flown (the log's "maneuver" metadata): its references resolved with
+    the trim, in the code's units (rad, ft/s, ft), and its success criteria."""
+    return {"name": man.name, "description": man.description, "source": man.source,
+            "duration_s": duration_s, "vt_fps": vt_fps, "alt_ft": alt_ft,
+            "references": schedule.breakpoints(), "criteria": dict(man.criteria)}
 
 
 def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False) -> RunResult:
     """Fly one run; always returns with the log finalised (see the module docstring).
 
-    Configuration errors (unknown names, bad numbers, a failed trim) raise ``ValueError`` or
-    ``TrimError`` before anything is written. Once the log is open nothing escapes but
+    Configuration errors (unknown names, bad numbers, a combination that cannot fly: see
+    :func:`harness.registry.check`, a failed trim) raise ``ValueError`` or ``TrimError``
+    before anything is written. Once the log is open nothing escapes but
     ``KeyboardInterrupt``, re-raised after the log is closed.
     """
-    for kind, name, table in (("plant", cfg.plant, PLANTS), ("controller", cfg.controller,
-                              CONTROLLERS), ("estimator", cfg.estimator, ESTIMATORS)):
-        if name is not None and name not in table:
-            raise ValueError(f"unknown {kind} {name!r}; allowed: {', '.join(table)}")
-    preset(cfg.sensors)  # an unknown preset fails here, by name
-    est = cfg.estimator or DEFAULT_ESTIMATOR[cfg.sensors]
-    if est not in ESTIMATORS:
-        raise ValueError(f"sensor preset {cfg.sensors!r} needs the {est!r} estimator, which this "
-                         f"build does not have; estimators: {', '.join(ESTIMATORS)} (use "
-                         "--sensors full or truth)")
+    for kind, name in (("plant", cfg.plant), ("controller", cfg.controller),
+                       ("sensors", cfg.sensors), ("estimator", cfg.estimator)):
+        if name is not None:
+            registry.get(kind, name)  # an unknown name fails here, first
     dt = 1.0 / cfg.plant_rate_hz
     k = steps_per_period(cfg.plant_rate_hz, cfg.control_period_s)
     if cfg.delay_periods not in (0, 1):
@@ -200,31 +192,34 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     if cfg.target_deg is not None:
         if "alpha" not in man.references:
             raise ValueError(f"maneuver {man.name!r} has no alpha reference to retarget")
-        if not -10.0 <= cfg.target_deg <= 45.0 and cfg.plant == "jsbsim":
+        lo, hi = registry.plant_info(cfg.plant).alpha_range_deg or (-math.inf, math.inf)
+        if not lo <= cfg.target_deg <= hi:
             raise ValueError(f"alpha target {cfg.target_deg} deg is outside the aerodynamic "
-                             "tables; allowed: -10..45 deg")
+                             f"tables; allowed: {lo:g}..{hi:g} deg")
         man = man.with_target("alpha", cfg.target_deg * DEG)
+    est = registry.check(man, cfg.controller, cfg.plant, cfg.sensors, cfg.estimator)
     duration = man.duration_s if cfg.duration_s is None else cfg.duration_s
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"duration {duration} s must be a positive number")
     vt = man.vt_fps if cfg.vt_fps is None else cfg.vt_fps
     alt = man.alt_ft if cfg.alt_ft is None else cfg.alt_ft
     fault = faults.load(cfg.fault) if cfg.fault else None
-    sensors = Sensors(cfg.sensors, cfg.seed)
+    sensors = registry.build("sensors", cfg.sensors, seed=cfg.seed)
 
-    plant = make_plant(cfg.plant, dt)
+    plant = registry.build("plant", cfg.plant, dt_s=dt)
     trim = plant.trim(vt, alt)
-    schedule = maneuvers.ReferenceSchedule(man, trim.x)
-    ctx = ControllerContext(cfg.plant, trim, cfg.control_period_s, schedule, man, cfg.sensors,
+    schedule = ReferenceSchedule(man, trim.x)
+    ctx = ControllerContext(plant.info, trim, cfg.control_period_s, schedule, man, sensors.preset,
                             dict(cfg.controller_options))
-    controller = make_controller(cfg.controller, ctx)
-    estimator = make_estimator(est, ctx)
+    controller = registry.build("controller", cfg.controller, ctx)
+    estimator = registry.build("estimator", est, replace(ctx, options=dict(cfg.estimator_options)))
 
     from harness.log import RunLog, versions
 
     path = Path(cfg.out) if cfg.out else default_log_path(cfg)
     path.parent.mkdir(parents=True, exist_ok=True)
-    log = RunLog(path, _config_meta(cfg, k, trim.x, trim.u), versions())
+    log = RunLog(path, _config_meta(cfg, k, trim.x, trim.u, est, plant.info.airframe), versions(),
+                 metadata={"maneuver": maneuver_meta(man, schedule, vt, alt, duration)})
     sinks = _Sinks([log, *extra_sinks])
 
     n_steps = round(duration / dt)
@@ -237,20 +232,25 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     # the single-sink case writes straight to the log.
     write = sinks.sinks[0].write if len(sinks.sinks) == 1 else sinks.write
     realtime, delayed, period = cfg.realtime, bool(cfg.delay_periods), cfg.control_period_s
+    clock = time.perf_counter
     try:
         state = plant.reset(trim, cfg.wind, cfg.seed, tuple(cfg.moment_disturbance_lbsft))
         sinks.event(0.0, "run_start", f"{man.name} with {cfg.controller} on {cfg.plant}, "
                     f"trim Vt {vt:g} ft/s, h {alt:g} ft, seed {cfg.seed}")
-        write("/plant", 0.0, plant_record(state, u_hold, lim))
+        write(PLANT, 0.0, plant_record(state, u_hold, lim))
         for i in range(n_steps):
             t = i * dt
             if i % k == 0:
-                c0 = time.perf_counter()
+                c0 = clock()
                 meas = sensors.measure(state)
-                x_hat, _ = estimator.step(meas, u_hold)
+                e0 = clock()
+                x_hat, ediag = estimator.step(meas, u_hold)
+                e1 = clock()
                 inp = ControlInput(t, x_hat, meas.surfaces, schedule.at(t), u_hold.copy(),
-                                   lim, getattr(estimator, "disturbance", {}))
+                                   lim, estimator.disturbance)
+                c1 = clock()
                 u_new, diag = controller.step(inp)
+                c2 = clock()
                 u_new = np.array(u_new, float)  # a copy: the controller may reuse its array
                 if u_new.shape != (N_U,) or not math.isfinite(sum(u_new.tolist())):
                     raise FloatingPointError(f"controller {cfg.controller} returned command "
@@ -259,18 +259,21 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
                     u_hold, u_next = u_next, u_new
                 else:
                     u_hold = u_new
-                write("/control", t, control_record(inp, meas.x, u_new, diag))
+                write(CONTROL, t, control_record(inp, meas.x, u_new, diag, ediag, c2 - c1,
+                                                 e1 - e0))
+                for kind, text in ediag.events:
+                    sinks.event(t, kind, text)
                 for kind, text in diag.events:
                     sinks.event(t, kind, text)
                 n_ctrl += 1
                 if realtime:
-                    misses += (time.perf_counter() - c0) > period
+                    misses += (clock() - c0) > period
             if fault is not None:
                 lim = fault.limits(t, state.surfaces)
                 for kind, text in fault.transitions(t):
                     sinks.event(t, kind, text)
             state = plant.step(u_hold, lim)
-            write("/plant", state.t_s, plant_record(state, u_hold, lim))
+            write(PLANT, state.t_s, plant_record(state, u_hold, lim))
             if realtime:
                 lag = (wall0 + (i + 1) * dt) - time.perf_counter()
                 if lag > 0:

@@ -15,8 +15,8 @@ Three things, each flown through the bridge into MCAP logs and measured from the
   (lmpc on the "linear" plant, the ``pullup`` maneuver): compute saved and performance lost
   against the unblocked MPC.
 
-Command line: ``viper blocking {reproduce,sweep,sweep-rel,mimo}`` once the lead wires
-:func:`add_subcommand`; until then ``python -m harness.reproduce_blocking {reproduce,...}``.
+Command line: ``viper blocking {reproduce,sweep,sweep-rel,mimo}`` (or
+``python -m harness.studies.blocking {reproduce,...}``).
 """
 
 from __future__ import annotations
@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from aircraft.states import DEG, U, state_index
-from controllers.blocking import PITCH_LMPC_DEFAULTS, fixed_blocking_matrix, matrix_to_blocks
+from controllers.blocking import fixed_blocking_matrix, matrix_to_blocks
+from controllers.lmpc import AIRFRAME_DEFAULTS
 from harness.plots import pyplot, save_figure
 
 #: Section 4.4's reported figures: rise time s, settling time s, overshoot %, compute s (the
@@ -66,7 +67,7 @@ class RunSummary:
     elevator: np.ndarray  # commanded elevator (rad), plant time
     metrics: dict[str, float]
     n_free: np.ndarray  # decision variables per control step
-    step_time_s: np.ndarray  # controller step time per control step (lmpc's solve_time_s)
+    step_time_s: np.ndarray  # controller step time per control step, timed by the bridge
     extra: dict[str, float] = field(default_factory=dict)
 
 
@@ -109,7 +110,7 @@ def summarise(log: Path, label: str, signal: str) -> RunSummary:
     t = d.plant["t_s"]
     tc = d.control["t_s"]
     n_free = d.control["extra"].get("n_free", np.full(len(tc), np.nan))
-    step_time = d.control["solve_time_s"]
+    step_time = d.control["controller_time_s"]  # the bridge's clock, not lmpc's own account
     m["n_free_mean"] = float(np.nanmean(n_free))
     m["n_free_min"] = float(np.nanmin(n_free))
     m["n_free_max"] = float(np.nanmax(n_free))
@@ -179,7 +180,7 @@ def reproduce(out_dir: Path = Path("logs/blocking"), e_th: float = 1e-3,
                             PITCH_PERIOD_S, "theta", strat, repeats))
     # "blocking 3 consecutive inputs" read as Table 4.1 draws it: the first move free, then
     # blocks of 3 ((1, 3, 3, 3) at N = 10)
-    n = int((options or {}).get("N", PITCH_LMPC_DEFAULTS["N"]))
+    n = int((options or {}).get("N", AIRFRAME_DEFAULTS["pitch"]["N"]))
     lengths = [1, *matrix_to_blocks(fixed_blocking_matrix(n - 1, min(3, n - 1)))] if n > 1 else [1]
     table41 = measure("pitch", "pitch-step", {"strategy": "fixed", "blocks": lengths,
                                              **(options or {})},
@@ -515,7 +516,7 @@ def cmd_blocking(a: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m harness.reproduce_blocking")
+    p = argparse.ArgumentParser(prog="python -m harness.studies.blocking")
     add_subcommand(p.add_subparsers(dest="command", required=True))
     a = p.parse_args(["blocking", *(argv if argv is not None else __import__("sys").argv[1:])])
     return a.func(a)

@@ -1,6 +1,7 @@
 """Sensors: which states a controller gets to see, and with how much noise.
 
-Presets (``viper run --sensors NAME``):
+Presets (``viper run --sensors NAME``; registered, with the estimator each gets, in
+:mod:`harness.registry`):
 
 - ``full``: a realistic full set: air data (Vt, alpha, beta), rate gyros (p, q, r), attitude
   (phi, theta, psi), baro altitude, engine power, and surface position sensors.
@@ -18,9 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from aircraft.plant import PlantState
 from aircraft.states import DEG, N_U, N_X, S
-from controllers.base import Measurement
-from harness.plant import PlantState
 
 # 1-sigma noise per state, project units. Air-data and INS figures of a typical fighter suite:
 # 0.1 deg vane noise, 0.05 deg/s gyro noise, 0.05 deg attitude, 1 ft/s airspeed, 5 ft baro.
@@ -34,23 +34,28 @@ _FULL_STD[S.PA] = 0.5
 _SURFACE_STD = np.array([0.002, 0.05 * DEG, 0.05 * DEG, 0.05 * DEG])
 
 
+@dataclass
+class Measurement:
+    """One sensor sample. Arrays are in the project ordering; NaN marks what is not measured."""
+
+    t_s: float
+    x: np.ndarray  # (N_X,) measured states, NaN where the preset has no sensor
+    surfaces: np.ndarray  # (N_U,) measured actuator positions, NaN where not measured
+
+
 @dataclass(frozen=True)
 class SensorPreset:
     name: str
-    description: str
     measured: tuple[S, ...]
     state_std: np.ndarray  # (N_X,)
     surface_std: np.ndarray  # (N_U,)
 
 
-PRESETS: dict[str, SensorPreset] = {
-    "full": SensorPreset("full", "air data, gyros, attitude, altitude, engine, surfaces; noisy",
-                         tuple(S), _FULL_STD, _SURFACE_STD),
-    "alpha-psi": SensorPreset("alpha-psi", "alpha and psi only (dissertation 5.3), surfaces",
-                              (S.ALPHA, S.PSI), _FULL_STD, _SURFACE_STD),
-    "truth": SensorPreset("truth", "every state, no noise", tuple(S),
-                          np.zeros(N_X), np.zeros(N_U)),
-}
+PRESETS: dict[str, SensorPreset] = {p.name: p for p in (
+    SensorPreset("full", tuple(S), _FULL_STD, _SURFACE_STD),
+    SensorPreset("alpha-psi", (S.ALPHA, S.PSI), _FULL_STD, _SURFACE_STD),
+    SensorPreset("truth", tuple(S), np.zeros(N_X), np.zeros(N_U)),
+)}
 
 
 def preset(name: str) -> SensorPreset:

@@ -4,9 +4,9 @@ One command flies the three runs through the bridge (plant "linear", sensors "tr
 their MCAP logs back, computes the metrics with :mod:`harness.metrics` and prints them beside
 the dissertation's:
 
-    PYTHONPATH=. python -m harness.reproduce_lmpc          # or: viper lmpc reproduce
-    PYTHONPATH=. python -m harness.reproduce_lmpc jsbsim   # JSBSim pull-up 30-45 deg, LQR/LMPC/FD
-    PYTHONPATH=. python -m harness.reproduce_lmpc detection  # FD delay / false alarms sweep
+    PYTHONPATH=. python -m harness.studies.lmpc          # or: viper lmpc reproduce
+    PYTHONPATH=. python -m harness.studies.lmpc jsbsim   # JSBSim pull-up 30-45 deg, LQR/LMPC/FD
+    PYTHONPATH=. python -m harness.studies.lmpc detection  # FD delay / false alarms sweep
 
 1. chapter 2 (2.4.3.3): alpha +60 deg at 1 s, back at 6 s, Table 2.3 limits; the dissertation
    reports a settling time of about 1.5 s (no other number);
@@ -79,8 +79,8 @@ CASES = (
 def fly(case: str, controller: str, fault_path: Path | None, out_dir: Path,
         options: dict | None = None):
     """Fly one case through the bridge; returns (RunResult, metrics dict from the log)."""
+    from aircraft.linear_plant import LinearPlant
     from harness.bridge import RunConfig, run
-    from harness.linear_plant import LinearPlant
     from harness.log import read_run
     from harness.metrics import run_metrics
 
@@ -293,9 +293,9 @@ def detection_first(data, opts, period_s: float) -> float | None:
     Until its first detection the detector does not act on the loop, so replaying it on a
     run flown without it gives exactly the first detection it would have made in the loop.
     """
+    from aircraft.plant import SurfaceLimits
     from controllers.base import ControlInput
     from controllers.fault_detect import FaultDetector
-    from harness.plant import SurfaceLimits
 
     fd = FaultDetector(opts, period_s)
     c = data.control
@@ -326,9 +326,9 @@ def detection_sweep(out_dir: Path = Path("logs/lmpc/detection"), n_faulty: int =
     """Fly seeded stall loads and fault-free runs (linear plant, noisy ``full`` sensors, LMPC
     without FD), replay the detector on every log for every (dd, threshold); print and plot
     detection delay (from the time the fault first cuts into the command) and false alarms."""
+    from aircraft.linear_plant import LinearPlant
     from controllers.fault_detect import FdOptions
     from harness.bridge import RunConfig, run
-    from harness.linear_plant import LinearPlant
     from harness.log import read_run
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -445,7 +445,7 @@ def cmd_lmpc(a: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m harness.reproduce_lmpc")
+    p = argparse.ArgumentParser(prog="python -m harness.studies.lmpc")
     add_subcommand(p.add_subparsers(dest="command", required=True))
     argv = list(argv if argv is not None else __import__("sys").argv[1:])
     if not argv or argv[0] not in ("reproduce", "jsbsim", "detection"):

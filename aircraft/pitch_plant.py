@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from aircraft import linear_models as lm
+from aircraft.plant import PlantDiverged, PlantInfo, PlantState, SurfaceLimits, Trim, Wind
 from aircraft.states import N_U, N_X, S, U
-from harness.plant import PlantDiverged, PlantState, SurfaceLimits, Trim, Wind
 
 #: Where the model's states [alpha, theta, q] and input (elevator) sit in the project's vectors.
 PITCH_STATES = (S.ALPHA, S.THETA, S.Q)
@@ -26,6 +26,7 @@ class PitchPlant:
     """Model (4.7) flown by the bridge (see the module docstring)."""
 
     name = "pitch"
+    info = PlantInfo("pitch", PITCH_STATES)
 
     def __init__(self, dt_s: float = 0.01) -> None:
         self.dt_s = float(dt_s)
@@ -44,7 +45,8 @@ class PitchPlant:
     def reset(self, trim: Trim, wind: Wind, seed: int,
               moment_lbsft: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> PlantState:
         if any(moment_lbsft):
-            raise ValueError(f"the pitch model (4.7) takes no moment disturbance; allowed: the jsbsim plant")
+            raise ValueError("the pitch model (4.7) takes no moment disturbance; allowed: "
+                             "the jsbsim plant")
         if not wind.calm:
             raise ValueError("the pitch model (4.7) has no wind input; allowed: calm wind only")
         self._trim, self._x, self._t = trim, np.zeros(3), 0.0
