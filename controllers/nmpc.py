@@ -233,12 +233,19 @@ class Nmpc:
         # --- warm start: the last plan on the new grid
         xs, us = self._shifted(xi0, inp.u_prev)
         W, goal = self._cost(tg, phi_r)
-        rate = actuators.RATE_RAD_S
         u_lo, u_hi = np.asarray(limits.lower, float), np.asarray(limits.upper, float)
+        # A limit in force can jump away from where its surface is (a surface stuck elsewhere):
+        # the plant then moves it at its rate limit, the command clipped; widen the rate rows
+        # just enough that the QP stays feasible rather than fail on it
+        pos0 = xi0[N_G:]
+        need = actuators.LAG_RAD_S * (np.clip(pos0, lo_s, hi_s) - pos0)
+        rate_lo = np.minimum(-actuators.RATE_RAD_S, need)
+        rate_hi = np.maximum(actuators.RATE_RAD_S, need)
         t_lin = 0.0
         t_qp0 = time.perf_counter()
         if o.solver == "ipopt":
-            res = self._nlp.solve(xs, us, xi0, d, self._M, W, goal, u_lo, u_hi, -rate, rate)
+            res = self._nlp.solve(xs, us, xi0, d, self._M, W, goal, u_lo, u_hi, rate_lo,
+                                  rate_hi)
             sqp = 1
         else:  # real-time iteration; more than one iteration is SQP towards convergence
             for sqp in range(1, o.sqp_iters + 1):  # noqa: B007 - sqp is reported
@@ -250,7 +257,7 @@ class Nmpc:
                 t_lin += time.perf_counter() - t1
                 jac = self._lin_jac.transpose(0, 2, 1)  # (N, N_XI, NZ)
                 prob = Problem(jac, self._lin_next - xs[1:], xs, us, self._M, W, goal, xi0,
-                               u_lo, u_hi, -rate, rate)
+                               u_lo, u_hi, rate_lo, rate_hi)
                 res = self.qp.solve(prob)
                 if res.status != "ok" or o.sqp_iters == 1:
                     break

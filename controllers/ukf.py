@@ -130,6 +130,9 @@ def process_model(aero: str, channels: tuple[G, ...], dt_s: float) -> ca.Functio
     nxt = e + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     qn = nxt[_QUAT]
     nxt[_QUAT] = qn / ca.norm_2(qn)
+    # keep sigma points where the model is defined: the engine's power scale, a flying speed
+    nxt[E.PA] = ca.fmin(ca.fmax(nxt[E.PA], 0.0), 100.0)
+    nxt[E.VT] = ca.fmax(nxt[E.VT], 100.0)
     return ca.Function("ukf_fx", [e, u, pos0], [nxt], ["e", "u", "pos0"], ["e_next"])
 
 
@@ -216,9 +219,11 @@ DEFAULT_CHANNELS = {"full": ("alpha", "beta", "p", "q", "r"), "truth": ("alpha",
 
 #: Process noise (1 sigma per sqrt(s)) of each estimator state, and of each disturbance.
 _Q_STATE = {E.VT: 2.0, E.ALPHA: 0.2 * DEG, E.BETA: 0.2 * DEG, E.P: 2.0 * DEG,
-            E.Q: 2.0 * DEG, E.R: 2.0 * DEG, E.H: 5.0, E.PA: 5.0}
+            E.Q: 2.0 * DEG, E.R: 2.0 * DEG, E.H: 5.0, E.PA: 2.0}
 _Q_QUAT = 0.02 * DEG
-_Q_DIST = {"alpha": 0.5 * DEG, "beta": 0.5 * DEG, "p": 5.0 * DEG, "q": 5.0 * DEG,
+#: Innovations beyond this many standard deviations are not used (counted as "gated").
+GATE_SIGMA = 6.0
+_Q_DIST = {"alpha": 0.5 * DEG, "beta": 0.5 * DEG, "p": 5.0 * DEG, "q": 1.0 * DEG,
            "r": 2.0 * DEG, "vt": 2.0}
 
 
@@ -229,11 +234,16 @@ class Ukf:
 
     def __init__(self, period_s: float, measured: tuple[S, ...], state_std: np.ndarray,
                  x_init: np.ndarray, channels: tuple[str, ...], aero: str = "tables",
-                 initial_std: dict[str, float] | None = None) -> None:
+                 initial_std: dict[str, float] | None = None,
+                 initial_error: dict[str, float] | None = None) -> None:
         from controllers.nmpc import CHANNELS
 
         self.period_s = float(period_s)
-        self.measured = tuple(S(m) for m in measured)
+        # The plant's Pa reading is a definition (50 n2^2 + 50 x the afterburner command, which
+        # JSBSim lights at once while N2 still spools) that the model's engine, whose Pa is
+        # what its thrust follows, does not share in afterburner transients (up to 50 % apart):
+        # the filter keeps the model's Pa, driven by the known throttle, and ignores the reading.
+        self.measured = tuple(S(m) for m in measured if m != S.PA)
         self.channels = tuple(channels)
         nd = len(channels)
         n = N_E + nd
@@ -265,10 +275,19 @@ class Ukf:
         self.f.Q = np.diag(np.square(q)) * self.period_s
         self._x_init = np.asarray(x_init, float)
         self._init_std = dict(initial_std or {})
+        self._init_err = {}
+        for k, v in (initial_error or {}).items():  # "alpha_deg": 3, "vt_fps": 30, ...
+            name, _, unit = k.rpartition("_")
+            if name not in STATE_NAMES or unit not in ("deg", "dps", "fps", "ft", "pct"):
+                raise ValueError(f"ukf initial_error key {k!r}: a state name with its unit, "
+                                 "e.g. alpha_deg, q_dps, vt_fps, h_ft")
+            self._init_err[STATE_NAMES.index(name)] = float(v) * (DEG if unit in ("deg", "dps")
+                                                                 else 1.0)
         self.reset()
 
     def reset(self) -> None:
         self._started = False
+        self.gated = 0
         self._pos: np.ndarray | None = None
         self._psi = 0.0
         self.disturbance: dict[str, float] = {c: 0.0 for c in self.channels}
@@ -278,6 +297,8 @@ class Ukf:
         x = self._x_init.copy()
         got = np.isfinite(meas.x)
         x[got] = meas.x[got]
+        for i, v in self._init_err.items():  # a deliberately wrong start (tests, studies)
+            x[i] += v
         e = np.zeros(self.n)
         for s, ei in ((S.VT, E.VT), (S.ALPHA, E.ALPHA), (S.BETA, E.BETA), (S.P, E.P),
                       (S.Q, E.Q), (S.R, E.R), (S.H, E.H), (S.PA, E.PA)):
@@ -321,9 +342,20 @@ class Ukf:
         z = meas.x[self._z_idx]
         theta = float(euler_from_quaternion(self.f.x[_QUAT])[1])
         R = self._R0.copy()
-        vert = 1.0 / max(abs(np.cos(theta)), 0.05) ** 2  # bank and heading fade at 90 deg
+        vert = 1.0 / max(abs(np.cos(theta)), 0.02) ** 2  # bank and heading fade at 90 deg
         R[self._z_ang, self._z_ang] *= vert
+        x_pr, P_pr = self.f.x.copy(), self.f.P.copy()
         self.f.update(z, R=R)
+        # Innovation gate: a reading GATE_SIGMA standard deviations off what the filter expects
+        # is not used this step (heading and bank over the top of a loop swing by 180 deg in
+        # a few steps: no linearisation of that helps)
+        out = np.abs(self.f.y) > GATE_SIGMA * np.sqrt(np.diag(self.f.S))
+        gated = int(out.sum())
+        if gated:
+            R[out, out] = 1e12
+            self.f.x, self.f.P = x_pr, P_pr
+            self.f.update(z, R=R)
+            self.gated += gated
         e = self.f.x
         eul = euler_from_quaternion(e[_QUAT])
         self._psi = self._psi + float(_wrap(eul[2] - self._psi))  # continuous heading
@@ -336,7 +368,8 @@ class Ukf:
         y = self.f.y
         nis = float(y @ self.f.SI @ y)
         sd = np.sqrt(np.maximum(np.diag(self.f.P), 0.0))
-        extra = {"nis": nis, "sqrt_fallbacks": float(self.f.sqrt_fallbacks)}
+        extra = {"nis": nis, "sqrt_fallbacks": float(self.f.sqrt_fallbacks),
+                 "gated": float(gated), "gated_total": float(self.gated)}
         for m, v in zip(self.measured, y, strict=True):
             extra[f"innov_{STATE_NAMES[m]}"] = float(v)
         for ei in E:
@@ -368,7 +401,8 @@ def make(ctx) -> Ukf:
     channels = tuple(opts.pop("disturbances", DEFAULT_CHANNELS.get(p.name, ("q", "r"))))
     aero = opts.pop("aero", "tables")
     init = opts.pop("initial_std", None)
+    err = opts.pop("initial_error", None)
     if opts:
         raise ValueError(f"unknown ukf option(s) {', '.join(sorted(opts))}; allowed: "
-                         "disturbances, aero, initial_std")
-    return Ukf(ctx.period_s, p.measured, p.state_std, ctx.trim.x, channels, aero, init)
+                         "disturbances, aero, initial_std, initial_error")
+    return Ukf(ctx.period_s, p.measured, p.state_std, ctx.trim.x, channels, aero, init, err)
