@@ -92,7 +92,15 @@ def _wrapped(qp: ca.Function) -> Buffered:
                                 qp.name_out()))
 
 
-def _status(call: Buffered) -> tuple[str, int]:
+def _solve(call: Buffered) -> tuple[str, int]:
+    """Run the solver: ("ok" or what went wrong, iterations). CasADi raises on data it
+    refuses (e.g. a lower bound above an upper one): that is a failed solve too, for the
+    controller to fall back from, not an exception that ends the run."""
+    try:
+        call()
+    except RuntimeError as e:
+        first = str(e).strip().splitlines()[-1] if str(e).strip() else type(e).__name__
+        return f"refused: {first[:120]}", -1
     st = call.stats()
     iters = st.get("iter_count", st.get("iter", -1))
     iters = -1 if iters is None else int(iters)
@@ -182,8 +190,7 @@ class StructuredQp:
         self._lbx[:nx] = self._ubx[:nx] = (p.x0 - p.xbar[0]) / self.sx
         self._lbu[:] = (p.u_lo - p.ubar) / self.su
         self._ubu[:] = (p.u_hi - p.ubar) / self.su
-        self.call()
-        status, iters = _status(self.call)
+        status, iters = _solve(self.call)
         dw = self.call.out("x") * self.scale
         dx = np.vstack([dw[: N * s.nz].reshape(N, s.nz)[:, :nx], dw[N * s.nz:]])
         du = dw[: N * s.nz].reshape(N, s.nz)[:, nx:]
@@ -266,13 +273,11 @@ class CondensedQp:
         if not self._warm:
             call.arg("x0")[:] = np.clip(np.tile(p.ubar[0], self.nb), call.arg("lbx"),
                                         call.arg("ubx"))
-        call()
-        status, iters = _status(call)
+        status, iters = _solve(call)
         if status != "ok" and self._warm:  # a stale active set can fail where a cold start
             call.arg("lam_x0")[:] = 0.0    # does not
             call.arg("lam_a0")[:] = 0.0
-            call()
-            status, iters = _status(call)
+            status, iters = _solve(call)
         v = call.out("x").copy()
         if status == "ok":
             call.arg("x0")[:] = v

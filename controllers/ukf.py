@@ -223,7 +223,7 @@ _Q_STATE = {E.VT: 2.0, E.ALPHA: 0.2 * DEG, E.BETA: 0.2 * DEG, E.P: 2.0 * DEG,
 _Q_QUAT = 0.02 * DEG
 #: Innovations beyond this many standard deviations are not used (counted as "gated").
 GATE_SIGMA = 6.0
-_Q_DIST = {"alpha": 0.5 * DEG, "beta": 0.5 * DEG, "p": 5.0 * DEG, "q": 1.0 * DEG,
+_Q_DIST = {"alpha": 0.5 * DEG, "beta": 0.5 * DEG, "p": 5.0 * DEG, "q": 2.0 * DEG,
            "r": 2.0 * DEG, "vt": 2.0}
 
 
