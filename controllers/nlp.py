@@ -34,7 +34,7 @@ class Nlp:
         P_W = ca.MX.sym("W", nr, N + 1)
         P_g = ca.MX.sym("goal", nr)
         step = pm.step.map(N)
-        Xn = step(X[:, :-1], Uv, ca.repmat(P_d, 1, N), ca.DM(dts).T)
+        Xn = step(X[:, :-1], Uv, ca.repmat(P_d, 1, N), ca.DM(dts).T, ca.DM.ones(3, N))
         gaps = Xn - X[:, 1:]
         Z = ca.vertcat(X[:, :-1], Uv)
         R = ca.mtimes(P_M, Z) - ca.repmat(P_g, 1, N)

@@ -23,6 +23,14 @@ is undefined. The last node's weights are ``terminal`` times the stage ones.
 
 The reference is held over the horizon (the dissertation's ``R_ref``; no preview), so rise
 times compare with the time-optimal bound's.
+
+Scenario MPC (chapter 6, ``controllers.nmpc`` with ``scenarios`` > 1, registered as
+``smpc``): the same controller over a scenario tree (:func:`controllers.rti.scenario_tree`):
+each scenario a whole plan under its own surface effectiveness and aerodynamic error
+(:data:`SCENARIO_SETS`), branching at the first ``robust_horizon`` input blocks, the expected
+cost of eqs. 6.9-6.10 over them, one first move for all (non-anticipativity), every
+constraint in every scenario; one linearisation call for all the tree's intervals and one QP.
+The NMPC is the tree of one scenario.
 """
 
 from __future__ import annotations
@@ -41,7 +49,7 @@ from controllers.codegen import Buffered, compiled
 from controllers.fault_detect import FaultDetector
 from controllers.nlp import Nlp
 from controllers.prediction import N_XI, PredictionModel, build
-from controllers.rti import CondensedQp, Problem, Shape, StructuredQp
+from controllers.rti import CondensedQp, Problem, Shape, StructuredQp, scenario_tree
 
 NZ = N_XI + N_U
 #: Disturbance channels by name (what the estimator reports), in the prediction model's terms.
@@ -88,33 +96,115 @@ class NmpcOptions:
     target_iters: int = 3
     limits: str = "reported"  # reported (the limits in force) | nominal | detected (ch. 3 FD)
     fd_options: dict = field(default_factory=dict)
+    #: scenarios per branching: 1 (the NMPC), or a preset of SCENARIO_SETS (3, 9), or a list
+    #: of {"effectiveness": [e, a, r] or one number, "disturbance": {channel: offset},
+    #: "probability": p}
+    scenarios: int | list = 1
+    robust_horizon: int = 1  # input blocks over which the scenarios branch
+    scenario_list: list = field(default_factory=list, init=False, repr=False)
 
     @classmethod
     def from_dict(cls, d: dict) -> NmpcOptions:
-        known = {f.name for f in fields(cls)}
+        known = {f.name for f in fields(cls) if f.init}
         bad = sorted(set(d) - known)
         if bad:
             raise ValueError(f"unknown nmpc option(s) {', '.join(bad)}; allowed: "
                              f"{', '.join(sorted(known))}")
-        o = cls(**d)
-        if not (isinstance(o.N, int) and o.N >= 2):
-            raise ValueError(f"nmpc N = {o.N!r}; allowed: an integer >= 2")
-        if not o.dt_s > 0:
-            raise ValueError(f"nmpc dt_s = {o.dt_s}; allowed: > 0")
-        o.disturbances = tuple(o.disturbances)
-        o.blocks = tuple(int(b) for b in o.blocks)
-        if o.solver not in SOLVERS:
-            raise ValueError(f"nmpc solver {o.solver!r}; allowed: {', '.join(SOLVERS)}")
-        if o.solver == "daqp" and sum(o.blocks) != o.N:
-            raise ValueError(f"nmpc blocks {list(o.blocks)} sum to {sum(o.blocks)}; they must "
-                             f"sum to N = {o.N}")
-        if o.limits not in LIMITS:
-            raise ValueError(f"nmpc limits {o.limits!r}; allowed: {', '.join(LIMITS)}")
-        for c in o.disturbances:
+        return cls(**d)
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.N, int) and self.N >= 2):
+            raise ValueError(f"nmpc N = {self.N!r}; allowed: an integer >= 2")
+        if not self.dt_s > 0:
+            raise ValueError(f"nmpc dt_s = {self.dt_s}; allowed: > 0")
+        self.disturbances = tuple(self.disturbances)
+        self.blocks = tuple(int(b) for b in self.blocks)
+        if self.solver not in SOLVERS:
+            raise ValueError(f"nmpc solver {self.solver!r}; allowed: {', '.join(SOLVERS)}")
+        if self.solver == "daqp" and sum(self.blocks) != self.N:
+            raise ValueError(f"nmpc blocks {list(self.blocks)} sum to {sum(self.blocks)}; they "
+                             f"must sum to N = {self.N}")
+        if self.limits not in LIMITS:
+            raise ValueError(f"nmpc limits {self.limits!r}; allowed: {', '.join(LIMITS)}")
+        for c in self.disturbances:
             if c not in CHANNELS:
                 raise ValueError(f"nmpc disturbance channel {c!r}; allowed: "
                                  f"{', '.join(CHANNELS)}")
-        return o
+        self.scenario_list = scenario_set(self.scenarios, self.disturbances)
+        if len(self.scenario_list) > 1 and self.solver != "daqp":
+            raise ValueError(f"nmpc solver {self.solver!r} solves one scenario; the scenario "
+                             "tree needs solver daqp")
+        if not (isinstance(self.robust_horizon, int)
+                and 1 <= self.robust_horizon <= len(self.blocks)):
+            raise ValueError(f"nmpc robust_horizon = {self.robust_horizon!r}; allowed: 1 .. "
+                             f"{len(self.blocks)} (the input blocks)")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One branch of the scenario tree: what the model may have wrong."""
+
+    effectiveness: tuple[float, float, float]  # elevator, aileron, rudder deflection gains
+    disturbance: dict[str, float]  # offsets added to the estimated disturbance, by channel
+    probability: float
+
+
+#: The aerodynamic error a scenario adds (rad/s^2 on p, q, r): about the surrogate's largest
+#: moment error (3 % of a table's range) at the trim's dynamic pressure (ΔCm ~ 0.005 is
+#: ~0.06 rad/s^2 on q at 500 ft/s, 15 000 ft).
+AERO_ERROR = {"p": 0.05, "q": 0.05, "r": 0.02}
+#: Surface effectiveness spread (a stall load, a damaged surface, the surrogate's
+#: control-derivative error): +-20 %.
+EFFECTIVENESS = (0.8, 1.0, 1.2)
+#: Branch probabilities of a three-level uncertainty (low, nominal, high).
+P3 = (0.25, 0.5, 0.25)
+
+
+def _preset(n: int) -> list[Scenario]:
+    if n == 1:
+        return [Scenario((1.0, 1.0, 1.0), {}, 1.0)]
+    if n == 3:  # weak surfaces with the error that needs them most, nominal, strong
+        return [Scenario((e,) * 3, {c: s * v for c, v in AERO_ERROR.items()}, p)
+                for e, s, p in zip(EFFECTIVENESS, (-1.0, 0.0, 1.0), P3, strict=True)]
+    if n == 9:  # every effectiveness with every aerodynamic error
+        return [Scenario((e,) * 3, {c: s * v for c, v in AERO_ERROR.items()}, pe * ps)
+                for e, pe in zip(EFFECTIVENESS, P3, strict=True)
+                for s, ps in zip((-1.0, 0.0, 1.0), P3, strict=True)]
+    raise ValueError(f"nmpc scenarios = {n}; allowed presets: 1, 3, 9 (or a list)")
+
+
+SCENARIO_SETS = {n: _preset(n) for n in (1, 3, 9)}
+
+
+def scenario_set(spec: int | list, channels: tuple[str, ...]) -> list[Scenario]:
+    """The scenarios an option names: a preset size or explicit dicts."""
+    if isinstance(spec, int) and not isinstance(spec, bool):
+        out = _preset(spec)
+    elif isinstance(spec, list | tuple) and spec:
+        out = []
+        for i, d in enumerate(spec):
+            if not isinstance(d, dict) or set(d) - {"effectiveness", "disturbance",
+                                                    "probability"}:
+                raise ValueError(f"nmpc scenario {i}: {d!r}; allowed keys: effectiveness, "
+                                 "disturbance, probability")
+            e = d.get("effectiveness", 1.0)
+            e = (float(e),) * 3 if isinstance(e, int | float) else tuple(float(x) for x in e)
+            if len(e) != 3 or min(e) <= 0:
+                raise ValueError(f"nmpc scenario {i}: effectiveness {e}; allowed: one or three "
+                                 "positive gains")
+            out.append(Scenario(e, {str(k): float(v) for k, v in d.get("disturbance", {}).items()},
+                                float(d.get("probability", 1.0 / len(spec)))))
+    else:
+        raise ValueError(f"nmpc scenarios = {spec!r}; allowed: 1, 3, 9 or a list of scenarios")
+    for sc in out:
+        bad = set(sc.disturbance) - set(channels)
+        if bad:
+            raise ValueError(f"nmpc scenario disturbance channel(s) {sorted(bad)}; allowed: "
+                             f"{', '.join(channels)}")
+    if abs(sum(sc.probability for sc in out) - 1.0) > 1e-6:
+        raise ValueError(f"nmpc scenario probabilities sum to "
+                         f"{sum(sc.probability for sc in out):g}; they must sum to 1")
+    return out
 
 
 #: Scales of the QP's variables (xi then u): deviations of about this size are O(1).
@@ -147,25 +237,39 @@ class Nmpc:
         N = opts.N
         self.dts = np.full(N, opts.dt_s)
         self.tau = np.r_[0.0, np.cumsum(self.dts)]
-        lin_map = self.model.lin.map(N)
-        lin = compiled(_as_function(lin_map, f"nmpc_lin{N}_{opts.aero}"))
+        scen = opts.scenario_list
+        self.tree = scenario_tree([sc.probability for sc in scen], opts.robust_horizon,
+                                  len(opts.blocks))
+        L = self.leaves = self.tree.leaves
+        # every interval of every leaf in one call: leaf-major (L, N)
+        lin_map = self.model.lin.map(L * N)
+        lin = compiled(_as_function(lin_map, f"nmpc_lin{L}x{N}_{opts.aero}"))
         f = compiled(self.model.f)
         self.codegen = lin.mode
         self.codegen_note = lin.note
         self._lin = Buffered(lin.fn)
-        self._lin.arg("h")[:] = self.dts
-        self._lin_xi = self._lin.arg("xi").reshape(N, N_XI)
-        self._lin_u = self._lin.arg("u").reshape(N, N_U)
-        self._lin_d = self._lin.arg("d").reshape(N, -1)
-        self._lin_next = self._lin.out("xi_next").reshape(N, N_XI)
-        self._lin_jac = self._lin.out("jac").reshape(N, NZ, N_XI)  # column-major (N_XI, NZ)
+        self._lin.arg("h")[:] = np.tile(self.dts, L)
+        self._lin_xi = self._lin.arg("xi").reshape(L, N, N_XI)
+        self._lin_u = self._lin.arg("u").reshape(L, N, N_U)
+        self._lin_d = self._lin.arg("d").reshape(L, N, -1)
+        self._lin_next = self._lin.out("xi_next").reshape(L, N, N_XI)
+        self._lin_jac = self._lin.out("jac").reshape(L, N, NZ, N_XI)  # col-major (N_XI, NZ)
+        # each interval's scenario: the branch in force in its block, per leaf
+        block_of = np.repeat(np.arange(len(opts.blocks)), opts.blocks) if opts.solver == \
+            "daqp" else np.zeros(N, int)
+        br = self.tree.branch[:, block_of]  # (L, N)
+        self._lin.arg("eff").reshape(L, N, 3)[:] = np.array(
+            [[scen[b].effectiveness for b in row] for row in br])
+        dchan = opts.disturbances
+        self._d_offset = np.array([[[scen[b].disturbance.get(c, 0.0) for c in dchan]
+                                    for b in row] for row in br])  # (L, N, nd)
         self._f = f.fn
         self._weights()
         C, D = _rate_rows()
         shape = Shape(N, N_XI, N_U, C, D)
         so = dict(opts.solver_options)
         if opts.solver == "daqp":
-            self.qp = CondensedQp(shape, opts.blocks, so)
+            self.qp = CondensedQp(shape, opts.blocks, so, self.tree)
         elif opts.solver == "hpipm":
             self.qp = StructuredQp(shape, _SX, _SU, so)
         else:
@@ -200,8 +304,8 @@ class Nmpc:
         self._M = M
 
     def reset(self) -> None:
-        self.w: np.ndarray | None = None  # the plan: (N+1, N_XI) states, (N, N_U) inputs
-        self.u_plan: np.ndarray | None = None
+        self.w: np.ndarray | None = None  # the plan per leaf: (L, N+1, N_XI) states,
+        self.u_plan: np.ndarray | None = None  # (L, N, N_U) inputs
         self.target: tgt.Target | None = None
         self._pos = None
         if self.detector is not None:
@@ -244,32 +348,38 @@ class Nmpc:
         t_lin = 0.0
         t_qp0 = time.perf_counter()
         if o.solver == "ipopt":
-            res = self._nlp.solve(xs, us, xi0, d, self._M, W, goal, u_lo, u_hi, rate_lo,
-                                  rate_hi)
-            sqp = 1
+            r0 = self._nlp.solve(xs[0], us[0], xi0, d, self._M, W, goal, u_lo, u_hi, rate_lo,
+                                 rate_hi)
+            results, sqp = [r0], 1
         else:  # real-time iteration; more than one iteration is SQP towards convergence
             for sqp in range(1, o.sqp_iters + 1):  # noqa: B007 - sqp is reported
                 t1 = time.perf_counter()
-                self._lin_xi[:] = xs[:-1]
+                self._lin_xi[:] = xs[:, :-1]
                 self._lin_u[:] = us
-                self._lin_d[:] = d
+                self._lin_d[:] = d + self._d_offset
                 self._lin()
                 t_lin += time.perf_counter() - t1
-                jac = self._lin_jac.transpose(0, 2, 1)  # (N, N_XI, NZ)
-                prob = Problem(jac, self._lin_next - xs[1:], xs, us, self._M, W, goal, xi0,
-                               u_lo, u_hi, rate_lo, rate_hi)
-                res = self.qp.solve(prob)
-                if res.status != "ok" or o.sqp_iters == 1:
+                probs = [Problem(self._lin_jac[li].transpose(0, 2, 1),
+                                 self._lin_next[li] - xs[li, 1:], xs[li], us[li], self._M, W,
+                                 goal, xi0, u_lo, u_hi, rate_lo, rate_hi)
+                         for li in range(self.leaves)]
+                results = (self.qp.solve(probs) if self.leaves > 1
+                           else [self.qp.solve(probs[0])])
+                if results[0].status != "ok" or o.sqp_iters == 1:
                     break
-                moved = float(np.max(np.abs(res.u - us) / _SU))
-                xs, us = res.x, res.u
+                moved = max(float(np.max(np.abs(r.u - us[li]) / _SU))
+                            for li, r in enumerate(results))
+                xs = np.stack([r.x for r in results])
+                us = np.stack([r.u for r in results])
                 if moved < o.sqp_tol:
                     break
         t_qp = time.perf_counter() - t_qp0 - t_lin
         t_end = time.perf_counter()
+        res = results[0]
         status = res.status
-        if status == "ok" and np.all(np.isfinite(res.u)):
-            x_new, u_new = res.x, res.u
+        if status == "ok" and all(np.all(np.isfinite(r.u)) for r in results):
+            x_new = np.stack([r.x for r in results])
+            u_new = np.stack([r.u for r in results])
         else:
             x_new, u_new = xs, us
             status = "fallback"
@@ -281,13 +391,15 @@ class Nmpc:
                            f"budget {1e3 * o.budget_s:.2f} ms at t = {inp.t_s:.3f} s; previous "
                            "plan shifted"))
         self.w, self.u_plan = x_new, u_new
-        u = np.clip(u_new[0], limits.lower, limits.upper)
+        u = np.clip(u_new[0, 0], limits.lower, limits.upper)
         extra.update({
             "linearise_s": t_lin, "qp_s": t_qp, "sqp_iterations": float(sqp),
             "target_alpha_deg": tg.z[G.ALPHA] / DEG, "target_q_dps": tg.z[G.Q] / DEG,
             "target_elevator_deg": tg.pos[0] / DEG, "target_residual": tg.residual,
             **{f"d_{n}": float(v) for n, v in zip(o.disturbances, d, strict=True)},
         })
+        if self.leaves > 1:  # non-anticipativity: one first move for every scenario
+            extra["first_move_spread"] = float(np.max(np.ptp(u_new[:, 0], axis=0)))
         return u, Diagnostics(solve_time_s=time.perf_counter() - t0,
                               iterations=res.iterations if res.iterations >= 0 else sqp,
                               status=status, cost=res.cost,
@@ -313,9 +425,10 @@ class Nmpc:
         return np.array([float(inp.disturbance.get(c, 0.0)) for c in self.o.disturbances])
 
     def _shifted(self, xi0: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The last plan moved one control period on (states interpolated, inputs held), or
-        a roll-out of the held command for the first step."""
-        N = self.o.N
+        """Every leaf's last plan moved one control period on (states interpolated, inputs
+        held), or a roll-out of the held command for the first step: (L, N+1, N_XI) and
+        (L, N, N_U)."""
+        N, L = self.o.N, self.leaves
         if self.w is None:
             xs = np.empty((N + 1, N_XI))
             us = np.tile(np.asarray(u_prev, float), (N, 1))
@@ -323,13 +436,14 @@ class Nmpc:
             step = self.model.step
             for k in range(N):
                 xs[k + 1] = np.asarray(step(xs[k], us[k], np.zeros(self.model.nd),
-                                            self.dts[k])).ravel()
-            return xs, us
+                                            self.dts[k], np.ones(3))).ravel()
+            return np.repeat(xs[None], L, 0), np.repeat(us[None], L, 0)
         t = self.tau + self.period_s
-        xs = np.stack([np.interp(t, self.tau, self.w[:, i]) for i in range(N_XI)], axis=1)
-        k = np.minimum(np.searchsorted(self.tau, t[:-1], side="right") - 1, N - 1)
-        us = self.u_plan[k]
-        xs[0] = xi0
+        k = np.minimum(np.searchsorted(self.tau, t, side="right") - 1, N - 1)
+        frac = np.clip((t - self.tau[k]) / self.dts[k], 0.0, 1.0)[None, :, None]
+        xs = self.w[:, k] + frac * (self.w[:, k + 1] - self.w[:, k])  # linear interpolation
+        us = self.u_plan[:, k[:-1]]
+        xs[:, 0] = xi0
         return xs, us
 
     def _cost(self, tg: tgt.Target, phi_r: float) -> tuple[np.ndarray, np.ndarray]:
@@ -346,14 +460,21 @@ def _as_function(mapped, name: str):
     import casadi as ca
 
     ins = mapped.mx_in()
-    return ca.Function(name, ins, mapped.call(ins), ["xi", "u", "d", "h"], ["xi_next", "jac"])
+    return ca.Function(name, ins, mapped.call(ins), ["xi", "u", "d", "h", "eff"],
+                       ["xi_next", "jac"])
 
 
-def make(ctx) -> Nmpc:
-    """Factory: the NMPC for the context's plant (the 6-DOF F-16 only)."""
-    opts = NmpcOptions.from_dict(dict(ctx.options))
+def make(ctx, smpc: bool = False) -> Nmpc:
+    """Factory: the NMPC (``smpc``: the scenario MPC, three scenarios unless the options name
+    others) for the context's plant (the 6-DOF F-16 only)."""
+    o = dict(ctx.options)
+    if smpc:
+        o.setdefault("scenarios", 3)
+    opts = NmpcOptions.from_dict(o)
     vt_ref = ctx.trim.x[S.VT]
     if hasattr(ctx.schedule, "signals") and "vt" in ctx.schedule.signals:
         vt_ref = float(ctx.schedule.value("vt", 0.0))
     assert N_X == 11
-    return Nmpc(opts, ctx.period_s, ctx.trim.u, vt_ref)
+    c = Nmpc(opts, ctx.period_s, ctx.trim.u, vt_ref)
+    c.name = "smpc" if smpc else "nmpc"
+    return c

@@ -6,7 +6,9 @@ passes through), then the three surface positions (rad), the lag states of
 :mod:`aircraft.actuators`. Input ``u`` the project's (throttle, then the three surface
 *commands*). A disturbance ``d``, held constant over the horizon, is added to the derivatives
 of the states named in ``channels`` (offset-free MPC, dissertation 5.5: it is what the
-estimator finds the model missing, e.g. a pitching moment in ``q``).
+estimator finds the model missing, e.g. a pitching moment in ``q``). ``eff``, one gain per
+surface, scales the deflection the aerodynamics sees (1: the model as it is): the scenario
+MPC's uncertain control effectiveness (chapter 6).
 
 One interval of ``h`` seconds: the commands are held (the bridge's zero-order hold), so the
 surfaces follow their lags *exactly* (``pos(t) = cmd + (pos0 - cmd) exp(-lag t)``) and the
@@ -44,8 +46,8 @@ class PredictionModel:
     aero: str
     channels: tuple[G, ...]
     f16: model.F16Model
-    step: ca.Function  # (xi, u, d, h) -> xi_next
-    lin: ca.Function  # (xi, u, d, h) -> (xi_next, J = d xi_next / d(xi, u))
+    step: ca.Function  # (xi, u, d, h, eff) -> xi_next
+    lin: ca.Function  # (xi, u, d, h, eff) -> (xi_next, J = d xi_next / d(xi, u))
     f: ca.Function  # (z, pos, throttle, d) -> (zdot, d zdot / d(z, pos, throttle))
 
     @property
@@ -92,11 +94,12 @@ def build(aero: str = "nn", channels: tuple[G, ...] = (G.ALPHA, G.BETA, G.P, G.Q
     lag = ca.DM(actuators.LAG_RAD_S)
     sym = ca.SX.sym
     xi, u, d, h = sym("xi", N_XI), sym("u", N_U), sym("d", nd), sym("h")
+    eff = sym("eff", actuators.N_ACT)  # each surface's effectiveness (1: as modelled)
     z0, pos0 = xi[:N_G], xi[N_G:]
     cmd = ca.vertcat(*[u[i] for i in actuators.SURFACES])
 
     def fz(z, pos):
-        return f16.f_gravity(z, ca.vertcat(u[U.THROTTLE], pos)) + ca.mtimes(bd, d)
+        return f16.f_gravity(z, ca.vertcat(u[U.THROTTLE], eff * pos)) + ca.mtimes(bd, d)
 
     def pos_at(t):
         return cmd + (pos0 - cmd) * ca.exp(-lag * t)
@@ -107,7 +110,8 @@ def build(aero: str = "nn", channels: tuple[G, ...] = (G.ALPHA, G.BETA, G.P, G.Q
     k3 = fz(z0 + h / 2 * k2, p_mid)
     k4 = fz(z0 + h * k3, p_end)
     xi_next = ca.vertcat(z0 + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), p_end)
-    step = ca.Function("nmpc_step", [xi, u, d, h], [xi_next], ["xi", "u", "d", "h"], ["xi_next"])
+    step = ca.Function("nmpc_step", [xi, u, d, h, eff], [xi_next],
+                       ["xi", "u", "d", "h", "eff"], ["xi_next"])
 
     # continuous dynamics and their Jacobian (the target calculation's and lin's)
     zc, pc, thr = sym("z", N_G), sym("pos", actuators.N_ACT), sym("throttle")
@@ -116,10 +120,11 @@ def build(aero: str = "nn", channels: tuple[G, ...] = (G.ALPHA, G.BETA, G.P, G.Q
     f = ca.Function("nmpc_f", [zc, pc, thr, d], [zdot, jac], ["z", "pos", "throttle", "d"],
                     ["zdot", "jac"])
 
-    _, j0 = f(z0, pos0, u[U.THROTTLE], d)
+    _, j0 = f(z0, eff * pos0, u[U.THROTTLE], d)
     a_c = ca.SX.zeros(N_XI, N_XI)
     b_c = ca.SX.zeros(N_XI, N_U)
-    a_c[:N_G, :] = j0[:, :N_XI]
+    a_c[:N_G, :N_G] = j0[:, :N_G]
+    a_c[:N_G, N_G:] = j0[:, N_G:N_XI] * ca.repmat(eff.T, N_G, 1)
     b_c[:N_G, U.THROTTLE] = j0[:, N_XI]
     for i, s in enumerate(actuators.SURFACES):
         a_c[N_G + i, N_G + i] = -actuators.LAG_RAD_S[i]
@@ -134,6 +139,6 @@ def build(aero: str = "nn", channels: tuple[G, ...] = (G.ALPHA, G.BETA, G.P, G.Q
             term_g = ca.mtimes(ah, term_g) / k
             gam = gam + term_g
     jxu = ca.horzcat(phi, ca.mtimes(gam, b_c))
-    lin = ca.Function("nmpc_lin", [xi, u, d, h], [xi_next, jxu], ["xi", "u", "d", "h"],
-                      ["xi_next", "jac"])
+    lin = ca.Function("nmpc_lin", [xi, u, d, h, eff], [xi_next, jxu],
+                      ["xi", "u", "d", "h", "eff"], ["xi_next", "jac"])
     return PredictionModel(aero, tuple(G(c) for c in channels), f16, step, lin, f)

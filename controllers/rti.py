@@ -211,67 +211,156 @@ def block_matrix(blocks: tuple[int, ...], N: int) -> np.ndarray:
     return T
 
 
+@dataclass(frozen=True)
+class ScenarioTree:
+    """A multi-stage (scenario) tree over the input blocks (dissertation 6.3, Figure 6.2).
+
+    ``s`` branches at each of the first ``robust`` block boundaries, ``s ** robust`` leaves
+    (scenarios), each a whole plan. Non-anticipativity: leaves that agree on the branches
+    realised so far share their input (block 0, the move applied now, is shared by all);
+    after the robust horizon every leaf goes on alone, its uncertainty fixed.
+    """
+
+    probabilities: np.ndarray  # (L,) leaf probabilities p_i, summing to 1
+    var_block: np.ndarray  # (L, nb): the shared variable block of each leaf's block
+    branch: np.ndarray  # (L, nb): the branch in force in each of the leaf's blocks
+    n_var_blocks: int
+
+    @property
+    def leaves(self) -> int:
+        return len(self.probabilities)
+
+
+def scenario_tree(branch_probabilities: np.ndarray | list[float], robust: int, nb: int
+                  ) -> ScenarioTree:
+    """The tree of ``len(branch_probabilities)`` branches per stage, ``robust`` stages deep."""
+    pb = np.asarray(branch_probabilities, float)
+    s = len(pb)
+    if s < 1 or abs(pb.sum() - 1.0) > 1e-9 or np.any(pb <= 0):
+        raise ValueError(f"scenario probabilities {pb.tolist()} must be positive and sum to 1")
+    if not 1 <= robust <= nb:
+        raise ValueError(f"robust horizon {robust}; allowed: 1 .. {nb} (the input blocks)")
+    leaves = list(np.ndindex(*([s] * robust))) if s > 1 else [(0,) * robust]
+    ids: dict[tuple, int] = {}
+    var_block = np.zeros((len(leaves), nb), int)
+    branch = np.zeros((len(leaves), nb), int)
+    for li, path in enumerate(leaves):
+        for b in range(nb):
+            known = path[:min(b, robust)]  # the branches realised before block b
+            key = (b, known) if b < robust else (b, path)
+            var_block[li, b] = ids.setdefault(key, len(ids))
+            branch[li, b] = path[min(b, robust - 1)]
+    probs = np.array([np.prod(pb[list(path)]) for path in leaves])
+    return ScenarioTree(probs, var_block, branch, len(ids))
+
+
 class CondensedQp:
     """The QP with the states eliminated and the inputs held over ``blocks`` of intervals,
-    solved by DAQP (dense dual active set), warm-started from the last solution."""
+    solved by DAQP (dense dual active set), warm-started from the last solution.
 
-    def __init__(self, shape: Shape, blocks: tuple[int, ...], options: dict | None = None
-                 ) -> None:
+    With a :class:`ScenarioTree` it is the scenario MPC's one QP for the whole tree: each leaf
+    condensed on its own linearisation, the expected cost ``sum p_i J_i`` (eqs. 6.9-6.10)
+    over shared variables, every leaf's constraints kept (the limits hold in every scenario).
+    """
+
+    def __init__(self, shape: Shape, blocks: tuple[int, ...], options: dict | None = None,
+                 tree: ScenarioTree | None = None) -> None:
         self.shape = s = shape
         self.T = block_matrix(blocks, s.N)
         self.starts = np.r_[0, np.cumsum(blocks)[:-1]].astype(int)
         self.block_of = np.argmax(self.T, axis=1)
         self.nb = len(blocks)
-        self.nv = nv = self.nb * s.nu
-        ng = self.nb * s.ng
+        self.tree = tree or scenario_tree([1.0], 1, self.nb)
+        L = self.tree.leaves
+        # global variable index of each leaf's local (block, input) variable
+        nu = s.nu
+        self._vmap = (self.tree.var_block[:, :, None] * nu + np.arange(nu)).reshape(L, -1)
+        self.nv = nv = self.tree.n_var_blocks * nu
+        ng = L * self.nb * s.ng
         opts = {"error_on_fail": False, **(options or {})}
         self.call = _wrapped(ca.conic("rti_daqp", "daqp", {"h": ca.Sparsity.dense(nv, nv),
                                                           "a": ca.Sparsity.dense(ng, nv)},
                                       opts))
         self._warm = False
 
-    def solve(self, p: Problem) -> QpResult:
+    def _leaves(self, probs: list[Problem]):
+        """Every leaf condensed in its own block variables ``v`` (nb * nu), all leaves at once
+        (batched products: the Python overhead is per interval, not per leaf): the cost's H,
+        g and constant, the rate rows and their bounds, and ``x = xbar + c + G v``."""
         s = self.shape
         N, nx, nu = s.N, s.nx, s.nu
-        nv = self.nv
-        # dx_k = c_k + G_k v (v: absolute block inputs), from dx_0 = x0 - xbar_0
-        c = np.empty((N + 1, nx))
-        G = np.zeros((N + 1, nx, nv))
-        c[0] = p.x0 - p.xbar[0]
+        nvl = self.nb * nu
+        L = len(probs)
+        jac = np.stack([p.jac for p in probs])  # (L, N, nx, nz)
+        A, B = jac[:, :, :, :nx], jac[:, :, :, nx:]
+        xbar = np.stack([p.xbar for p in probs])
+        ubar = np.stack([p.ubar for p in probs])
+        gaps = np.stack([p.gaps for p in probs])
+        c = np.empty((L, N + 1, nx))
+        G = np.zeros((L, N + 1, nx, nvl))
+        c[:, 0] = np.stack([p.x0 for p in probs]) - xbar[:, 0]
         for k in range(N):
-            A, B = p.jac[k, :, :nx], p.jac[k, :, nx:]
-            c[k + 1] = A @ c[k] - B @ p.ubar[k] + p.gaps[k]
-            G[k + 1] = A @ G[k]
+            c[:, k + 1] = (np.einsum("lij,lj->li", A[:, k], c[:, k])
+                           - np.einsum("lij,lj->li", B[:, k], ubar[:, k]) + gaps[:, k])
+            G[:, k + 1] = A[:, k] @ G[:, k]
             b = self.block_of[k] * nu
-            G[k + 1][:, b:b + nu] += B
-        # residuals r_k = e_k + E_k v
-        Mx, Mu = p.M[:, :nx], p.M[:, nx:]
-        e = (p.xbar + c) @ Mx.T - p.goal  # (N+1, nr)
-        E = Mx @ G  # (N+1, nr, nv)
+            G[:, k + 1, :, b:b + nu] += B[:, k]
+        p0 = probs[0]  # the cost and the limits are the same in every leaf
+        Mx, Mu = p0.M[:, :nx], p0.M[:, nx:]
+        e = (xbar + c) @ Mx.T - p0.goal  # (L, N+1, nr)
+        E = Mx @ G  # (L, N+1, nr, nvl)
         for k in range(N):
             b = self.block_of[k] * nu
-            E[k][:, b:b + nu] += Mu
-        W = p.W
-        Ew = E * W[:, :, None]
-        Er = E.reshape(-1, nv)
-        H = Ew.reshape(-1, nv).T @ Er
-        g = np.einsum("kr,krv->v", e * W, E)
-        # rate rows at block starts: C x_kb + D u_kb
+            E[:, k, :, b:b + nu] += Mu
+        W = p0.W
+        Ef = E.reshape(L, -1, nvl)
+        H = np.swapaxes(Ef * W.reshape(1, -1, 1), 1, 2) @ Ef  # (L, nvl, nvl)
+        g = np.einsum("lkr,lkrv->lv", e * W, E)
+        const = 0.5 * np.sum(e * e * W, axis=(1, 2))
         st = self.starts
-        Arow = np.einsum("gx,kxv->kgv", s.C, G[st])
+        A_rows = np.einsum("gx,lkxv->lkgv", s.C, G[:, st])  # (L, nb, ng, nvl)
         for i in range(self.nb):
-            Arow[i][:, i * nu:(i + 1) * nu] += s.D
-        cx = (p.xbar[st] + c[st]) @ s.C.T  # (nb, ng)
+            A_rows[:, i, :, i * nu:(i + 1) * nu] += s.D
+        cx = (xbar[:, st] + c[:, st]) @ s.C.T  # (L, nb, ng)
+        lo = (p0.g_lo - cx).reshape(L, -1)
+        hi = (p0.g_hi - cx).reshape(L, -1)
+        return H, g, const, A_rows.reshape(L, -1, nvl), lo, hi, c, G
+
+    def solve(self, problems: Problem | list[Problem]) -> QpResult | list[QpResult]:
+        """One problem (an NMPC: one leaf) or one per leaf of the tree, in leaf order."""
+        single = isinstance(problems, Problem)
+        probs = [problems] if single else list(problems)
+        tree = self.tree
+        if len(probs) != tree.leaves:
+            raise ValueError(f"{len(probs)} problems for a tree of {tree.leaves} leaves")
+        nv = self.nv
+        Hl, gl, cl, Al, lo, hi, c, G = self._leaves(probs)
+        w = tree.probabilities
+        if tree.leaves == 1:
+            H, g, const, A = Hl[0], gl[0], float(cl[0]), Al[0]
+        else:
+            H = np.zeros((nv, nv))
+            g = np.zeros(nv)
+            A = np.zeros((Al.shape[0] * Al.shape[1], nv))
+            rows = Al.shape[1]
+            for li in range(tree.leaves):
+                m = self._vmap[li]
+                H[np.ix_(m, m)] += w[li] * Hl[li]
+                g[m] += w[li] * gl[li]
+                A[li * rows:(li + 1) * rows, m] = Al[li]
+            const = float(w @ cl)
+        p0 = probs[0]
         call = self.call
         call.arg("h")[:] = H.T.ravel()
         call.arg("g")[:] = g
-        call.arg("a")[:] = Arow.reshape(-1, nv).T.ravel()  # column-major
-        call.arg("lba")[:] = (p.g_lo[None, :] - cx).ravel()
-        call.arg("uba")[:] = (p.g_hi[None, :] - cx).ravel()
-        call.arg("lbx")[:] = np.tile(p.u_lo, self.nb)
-        call.arg("ubx")[:] = np.tile(p.u_hi, self.nb)
+        call.arg("a")[:] = A.T.ravel()  # column-major
+        call.arg("lba")[:] = lo.ravel()
+        call.arg("uba")[:] = hi.ravel()
+        n_blocks = tree.n_var_blocks
+        call.arg("lbx")[:] = np.tile(p0.u_lo, n_blocks)
+        call.arg("ubx")[:] = np.tile(p0.u_hi, n_blocks)
         if not self._warm:
-            call.arg("x0")[:] = np.clip(np.tile(p.ubar[0], self.nb), call.arg("lbx"),
+            call.arg("x0")[:] = np.clip(np.tile(p0.ubar[0], n_blocks), call.arg("lbx"),
                                         call.arg("ubx"))
         status, iters = _solve(call)
         if status != "ok" and self._warm:  # a stale active set can fail where a cold start
@@ -284,7 +373,11 @@ class CondensedQp:
             call.arg("lam_x0")[:] = call.out("lam_x")
             call.arg("lam_a0")[:] = call.out("lam_a")
             self._warm = True
-        x = p.xbar + c + G @ v
-        u = (self.T @ v.reshape(self.nb, nu))
-        cost = 0.5 * float(v @ H @ v) + float(g @ v) + 0.5 * float(np.sum(e * e * W))
-        return QpResult(x, u, status, iters, cost)
+        cost = 0.5 * float(v @ H @ v) + float(g @ v) + const
+        nu = self.shape.nu
+        out = []
+        for li, p in enumerate(probs):
+            vl = v[self._vmap[li]]
+            out.append(QpResult(p.xbar + c[li] + G[li] @ vl, self.T @ vl.reshape(self.nb, nu),
+                                status, iters, cost))
+        return out[0] if single else out

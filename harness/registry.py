@@ -88,6 +88,9 @@ ENTRIES: dict[tuple[str, str], Entry] = {(e.kind, e.name): e for e in (
     Entry("controller", "nmpc", "offset-free nonlinear MPC (ch. 5) by real-time iteration, "
           "NN-surrogate aero, HPIPM or condensed DAQP", "controllers.nmpc:make",
           tracks={_F16: ("alpha", "beta", "phi")}, lateral=True),
+    Entry("controller", "smpc", "offset-free scenario (multi-stage) NMPC (ch. 6): surface "
+          "effectiveness and aero error scenarios, one QP for the tree", "controllers.nmpc:make",
+          tracks={_F16: ("alpha", "beta", "phi")}, lateral=True, kwargs={"smpc": True}),
     # --------------------------------------------------------------------------- estimators
     Entry("estimator", "passthrough", "the measurement is the estimate (needs every state "
           "measured)", "controllers.estimators:make", sensors=("full", "truth")),

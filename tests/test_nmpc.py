@@ -139,14 +139,14 @@ def test_hpipm_and_daqp_solve_the_same_unblocked_qp():
     c = Nmpc(NmpcOptions(**TABLES, N=8, blocks=(1,) * 8), 0.02, trim.u, trim.vt_fps)
     inp = ControlInput(1.0, trim.x, trim.u.copy(), {"alpha": 30 * DEG}, trim.u.copy())
     c.step(inp)
-    xs, us = c.w, c.u_plan
-    c._lin_xi[:], c._lin_u[:], c._lin_d[:] = xs[:-1], us, 0.0
+    xs, us = c.w[0], c.u_plan[0]
+    c._lin_xi[0], c._lin_u[0], c._lin_d[0] = xs[:-1], us, 0.0
     c._lin()
-    jac = c._lin_jac.transpose(0, 2, 1).copy()
+    jac = c._lin_jac[0].transpose(0, 2, 1).copy()
     W, goal = c._cost(c.target, 0.0)
     C, D = _rate_rows()
     rate = 1.0
-    p = Problem(jac, c._lin_next - xs[1:], xs, us, c._M, W, goal, xs[0] + 1e-3,
+    p = Problem(jac, c._lin_next[0] - xs[1:], xs, us, c._M, W, goal, xs[0] + 1e-3,
                 np.r_[0.0, -0.4, -0.4, -0.5], np.r_[1.0, 0.4, 0.4, 0.5], np.full(3, -rate),
                 np.full(3, rate))
     shape = Shape(8, xs.shape[1], 4, C, D)
