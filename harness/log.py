@@ -51,7 +51,7 @@ from mcap.records import (
 )
 
 from aircraft.states import INPUT_NAMES, INPUT_UNITS, N_U, N_X, STATE_NAMES, STATE_UNITS
-from harness.mcap_file import DEFAULT_CHUNK_BYTES, DEFAULT_CHUNK_S, McapFile
+from harness.mcap_file import DEFAULT_CHUNK_BYTES, DEFAULT_CHUNK_S, MCAP_MAGIC, McapFile
 from harness.topics import CONTROL, EVENTS, PLANT, TOPICS
 
 try:  # fast path: C encoder with numpy support, NaN/inf -> null by itself
@@ -59,8 +59,8 @@ try:  # fast path: C encoder with numpy support, NaN/inf -> null by itself
 except ImportError:  # pragma: no cover - exercised only where orjson is missing
     _orjson = None
 
-__all__ = ["CONTROL", "EVENTS", "PLANT", "TOPICS", "RunData", "RunLog", "encode", "iter_records",
-           "read_metadata", "read_run", "recover", "versions"]
+__all__ = ["CONTROL", "EVENTS", "PLANT", "TOPICS", "LogError", "RunData", "RunLog", "encode",
+           "iter_records", "log_problem", "read_metadata", "read_run", "recover", "versions"]
 
 
 # ------------------------------------------------------------------------------------ schemas
@@ -448,19 +448,65 @@ _CONTROL_SHAPES = {
 }
 
 
+class LogError(ValueError):
+    """A file that is not a readable log; the message names it and says why (and, for a torn
+    log, how to recover it)."""
+
+
+def _file_problem(p: Path) -> str | None:
+    """Why ``p`` cannot be opened as a file at all (a phrase), or None."""
+    if not p.exists():
+        return "does not exist"
+    if p.is_dir():
+        return "is a folder, not an MCAP log"
+    if not p.is_file():
+        return "is not a regular file"
+    if not os.access(p, os.R_OK):
+        return "cannot be read (permission denied)"
+    if p.stat().st_size == 0:
+        return "is empty"
+    return None
+
+
+def log_problem(path: str | os.PathLike[str]) -> str | None:
+    """Why ``path`` is not a complete MCAP log (a phrase to follow its name), or None.
+
+    Cheap (the first and last bytes only): missing, a folder, empty, not MCAP (no magic at the
+    start), torn (no magic at the end: the run was killed; ``viper recover`` mends it).
+    """
+    p = Path(path)
+    why = _file_problem(p)
+    if why is not None:
+        return why
+    n = len(MCAP_MAGIC)
+    with open(p, "rb") as f:
+        head = f.read(n)
+        if head != MCAP_MAGIC:
+            return "is not an MCAP file (it does not begin with the MCAP magic bytes)"
+        f.seek(0, os.SEEK_END)
+        size = f.tell()
+        f.seek(max(n, size - n))
+        tail = f.read(n)
+    if size < 2 * n or tail != MCAP_MAGIC:
+        return (f"is an incomplete MCAP log (no footer: was its run killed?); recover it: "
+                f"viper recover {p}")
+    return None
+
+
 def _open_reader(path: str | os.PathLike[str]):  # type: ignore[no-untyped-def]
     from mcap.reader import make_reader
 
+    why = log_problem(path)
+    if why is not None:
+        raise LogError(f"log {str(path)!r} {why}")
     f = open(path, "rb")  # noqa: SIM115 - the caller closes it
     try:
         reader = make_reader(f)
-        reader.get_summary()  # fails here, clearly, on a torn file
+        reader.get_summary()  # fails here, clearly, on a damaged file
     except Exception as exc:
         f.close()
-        raise ValueError(
-            f"{path}: not a complete MCAP log ({type(exc).__name__}: {exc}); if the run was "
-            f"killed, recover it first: viper recover {path}"
-        ) from exc
+        raise LogError(f"log {str(path)!r} is a damaged MCAP log ({type(exc).__name__}: "
+                       f"{exc}); `viper recover {path}` keeps its complete chunks") from None
     return f, reader
 
 
@@ -505,7 +551,21 @@ def _columns(dicts: list[dict[str, Any]]) -> dict[str, np.ndarray]:
 
 
 def read_run(path: str | os.PathLike[str]) -> RunData:
-    """Read a whole log into :class:`RunData` (arrays in log-time order, NaN for null)."""
+    """Read a whole log into :class:`RunData` (arrays in log-time order, NaN for null).
+
+    A file that is not a complete viper log (missing, not MCAP, torn, another program's MCAP)
+    raises :class:`LogError` naming it and why.
+    """
+    try:
+        return _read_run(path)
+    except LogError:
+        raise
+    except Exception as exc:  # an MCAP file whose records are not a viper run's
+        raise LogError(f"log {str(path)!r} is not a viper run log ({type(exc).__name__}: "
+                       f"{exc})") from None
+
+
+def _read_run(path: str | os.PathLike[str]) -> RunData:
     plant_rows: dict[str, list[Any]] = {k: [] for k in _PLANT_SHAPES}
     ctrl_rows: dict[str, list[Any]] = {k: [] for k in _CONTROL_SHAPES}
     refs: list[dict[str, Any]] = []
@@ -577,8 +637,15 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Recover
     from mcap.stream_reader import StreamReader, breakup_chunk
 
     src, dst = str(src), str(dst)
+    why = _file_problem(Path(src))
+    if why is not None:
+        raise LogError(f"log {src!r} {why}")
     if os.path.abspath(src) == os.path.abspath(dst):
-        raise ValueError(f"recover: destination {dst} must differ from the source")
+        raise ValueError(f"recover: destination {dst!r} must differ from the source")
+    with open(src, "rb") as f:
+        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+            raise LogError(f"log {src!r} is not an MCAP file (it does not begin with the MCAP "
+                           "magic bytes): there is nothing to recover")
     size = os.path.getsize(src)
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
@@ -624,6 +691,9 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Recover
             else:
                 detail = str(exc) or "the file ends inside the record"
                 stop = f"torn record after byte {good} ({type(exc).__name__}: {detail})"
+    if not channels and not metadata:
+        raise LogError(f"log {src!r} holds no complete record of a run to recover (stopped at "
+                       f"{stop})")
     original_outcome: dict[str, Any] | None = None
     kept_meta = []
     for m in metadata:
@@ -632,6 +702,7 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Recover
         else:
             kept_meta.append(m)
 
+    Path(dst).parent.mkdir(parents=True, exist_ok=True)
     out = McapFile(dst)
     sid_map = {sid: out.add_schema(s.name, s.encoding, s.data) for sid, s in schemas.items()}
     cid_map: dict[int, int] = {}
@@ -666,8 +737,11 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> Recover
             "original_outcome": original_outcome,
         }
         out.add_metadata("outcome", _meta_encode(outcome))
-    finally:
+    except BaseException:
         out.finish()
+        Path(dst).unlink(missing_ok=True)  # no half-written copy left behind
+        raise
+    out.finish()
     return RecoverReport(
         src=src, dst=dst, file_bytes=size, good_bytes=good, complete=complete,
         stop_reason=stop, chunks=n_chunks, messages=counts, last_t_s=last_t,

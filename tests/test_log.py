@@ -27,6 +27,7 @@ from harness.log import (
     EVENTS,
     PLANT,
     SCHEMAS,
+    LogError,
     RunLog,
     _dumps_std,
     encode,
@@ -369,6 +370,11 @@ def test_truncation_anywhere_keeps_exactly_the_complete_chunks(logfile, tmp_path
     for cut in cuts:
         torn, dst = tmp_path / f"torn{cut}.mcap", tmp_path / f"rec{cut}.mcap"
         torn.write_bytes(data[:cut])
+        if cut == 40:  # inside the first schema: no channel, no metadata, nothing of the run
+            with pytest.raises(LogError, match="no complete record"):
+                recover(torn, dst)
+            assert not dst.exists()
+            continue
         rep = recover(torn, dst)
         complete = [t for end, t in chunk_ends if end <= cut]
         assert rep.chunks == len(complete), cut
