@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from aircraft.states import ANGLE_INPUTS, INPUT_NAMES, STATE_NAMES
+from aircraft.states import ANGLE_INPUTS, INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
 
 RISE_LOW, RISE_HIGH = 0.1, 0.9
 SETTLING_BAND = 0.02
@@ -290,10 +290,9 @@ def check_criteria(criteria: dict[str, float], run: Any, signals: dict[str, Any]
     out = {}
     for name, limit in criteria.items():
         what, is_min, measure = CRITERIA[name]
-        v = measure(t, x, ra, signals)
+        v = _opt(measure(t, x, ra, signals)) if t.size else None  # no record: not measured
         ok = v is not None and (v >= limit if is_min else v <= limit)
-        out[name] = {"what": what, "value": None if v is None else float(v), "limit": limit,
-                     "passed": bool(ok)}
+        out[name] = {"what": what, "value": v, "limit": limit, "passed": bool(ok)}
     return out
 
 
@@ -304,7 +303,9 @@ def run_metrics(run: Any, merge_s: float = MERGE_S) -> dict[str, Any]:
     e.g. ``"alpha"``) holding :func:`step_metrics` of the true state against the reference
     held between control steps, at the plant rate; then ``limit_violations``, ``compute``,
     ``events`` (count per kind), ``outcome`` (the log's outcome status) and ``criteria`` (the
-    logged maneuver's, :func:`check_criteria`).
+    logged maneuver's, :func:`check_criteria`); ``signals`` (the tracked signals' names, the
+    keys above that hold step metrics), ``units`` (:func:`units`: the unit of every number,
+    by the same keys) and ``log`` (the log's path).
     """
     plant, control = run.plant, run.control
     t = plant["t_s"]
@@ -323,7 +324,60 @@ def run_metrics(run: Any, merge_s: float = MERGE_S) -> dict[str, Any]:
     out["events"] = dict(Counter(e.get("kind", "?") for e in run.events))
     out["outcome"] = run.metadata.get("outcome", {}).get("status")
     out["criteria"] = _maneuver_criteria(run, out)
+    out["signals"] = list(control["ref"])
+    out["units"] = units(out["signals"], out["criteria"])
+    out["log"] = run.path
     return out
+
+
+#: Per-signal (and per-step) values in the signal's own unit, the code's (rad, ft/s, ft).
+SIGNAL_VALUE_KEYS = ("steady_state_error", "ref_from", "ref_to", "y_start", "y_final", "peak",
+                     "max_abs_error", "rms_error")
+_SUFFIX_UNITS = {"_s": "s", "_ms": "ms", "_pct": "%", "_deg": "deg"}
+
+
+def _unit_of_name(key: str) -> str:
+    """The unit a key's name carries (``rise_time_s`` -> "s"), or ""."""
+    for suffix, unit in _SUFFIX_UNITS.items():
+        if key.endswith(suffix):
+            return unit
+    return ""
+
+
+def signal_unit(name: str) -> str:
+    """The code's unit of a tracked signal ("rad" for alpha, "ft/s" for vt)."""
+    return STATE_UNITS.get(name, "")
+
+
+def units(signals: list[str], criteria: dict[str, Any]) -> dict[str, Any]:
+    """The unit of every number :func:`run_metrics` gives, by the same keys: ``units[signal]``
+    covers the signal's metrics and each of its ``steps``; ``units["criteria"][name]`` the
+    criterion's value and limit. Signal values are in the code's units (rad, ft/s, ft);
+    times in s, overshoots in %, compute in ms; "" for counts."""
+    step_keys = ("t_step_s", "rise_time_s", "settling_time_s", "peak_time_s", "overshoot_pct",
+                 "overshoot_vs_ref_pct")
+    surf = {n: ("fraction 0..1" if INPUT_UNITS[n] == "1" else INPUT_UNITS[n])
+            for n in INPUT_NAMES}
+    return {
+        **{s: {**{k: _unit_of_name(k) for k in step_keys},
+               **dict.fromkeys(SIGNAL_VALUE_KEYS, signal_unit(s))} for s in signals},
+        "limit_violations": {"count": "samples", "duration_s": "s", "tolerance": surf,
+                             "inputs": {"count": "samples", "duration_s": "s",
+                                        "max_excess": surf}},
+        "compute": {k: ("ms" if k.endswith("_ms") else "") for k in (
+            "solve_time_median_ms", "solve_time_p95_ms", "solve_time_max_ms",
+            "reported_median_ms", "estimator_time_median_ms", "estimator_time_max_ms",
+            "iterations_median", "control_steps")},
+        "criteria": {c: _unit_of_name(c) for c in criteria},
+    }
+
+
+def tracked_signals(m: dict[str, Any]) -> list[str]:
+    """The signals of a :func:`run_metrics` result (its ``signals``; for one made before that
+    key existed, the entries holding step metrics)."""
+    if "signals" in m:
+        return list(m["signals"])
+    return [k for k, v in m.items() if isinstance(v, dict) and "rise_time_s" in v]
 
 
 def _maneuver_criteria(run: Any, signals: dict[str, Any]) -> dict[str, Any]:
