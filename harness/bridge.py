@@ -33,6 +33,7 @@ from aircraft.states import DEG, N_U
 from controllers.base import ControlInput, ControllerContext, Diagnostics
 from controllers.reference import Maneuver, ReferenceSchedule
 from harness import faults, maneuvers, registry
+from harness.progress import bar
 from harness.topics import CONTROL, EVENTS, PLANT
 
 
@@ -233,6 +234,8 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     write = sinks.sinks[0].write if len(sinks.sinks) == 1 else sinks.write
     realtime, delayed, period = cfg.realtime, bool(cfg.delay_periods), cfg.control_period_s
     clock = time.perf_counter
+    # plant steps flown, on stderr when it is a terminal (harness.progress)
+    shown = bar(n_steps, f"{man.name} with {cfg.controller}", unit="step") if progress else None
     try:
         state = plant.reset(trim, cfg.wind, cfg.seed, tuple(cfg.moment_disturbance_lbsft))
         sinks.event(0.0, "run_start", f"{man.name} with {cfg.controller} on {cfg.plant}, "
@@ -278,8 +281,8 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
                 lag = (wall0 + (i + 1) * dt) - time.perf_counter()
                 if lag > 0:
                     time.sleep(lag)
-            if progress and i % 500 == 0:
-                print(f"\r  t = {t:6.2f} / {duration:g} s", end="", flush=True)
+            if shown is not None and i % 100 == 99:
+                shown.update(100)
         i = n_steps
     except KeyboardInterrupt:
         status, reason = "aborted", f"interrupted (Ctrl-C) at t = {i * dt:.3f} s"
@@ -289,8 +292,8 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     except Exception as e:  # a controller or solver failing must still leave its log
         status, reason = "aborted", f"{type(e).__name__} at t = {i * dt:.3f} s: {e}"
     finally:
-        if progress:
-            print()
+        if shown is not None:
+            shown.close()
         t_end = i * dt
         if status != "ok":
             sinks.event(t_end, "run_aborted", reason)
