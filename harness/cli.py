@@ -1,49 +1,162 @@
 """The ``viper`` command line. Each subcommand is a small function over the library.
 
-Errors a user can make (unknown names, bad numbers, impossible configurations) end in one
-line naming the value and what is allowed, and a non-zero exit; never a traceback.
+Whatever a user types or points a command at ends in a result or in one line on stderr naming
+the bad value and what is allowed, never a traceback; the exit code says which
+(:data:`EXIT_CODES`, printed by ``viper --help``). Every path a command writes is checked by
+:mod:`harness.outputs` before the work starts.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any, NoReturn
 
-from aircraft.states import DEG, STATE_NAMES, display_unit, to_display
+from aircraft.states import DEG, STATE_NAMES, to_display
 
-EXIT_USAGE = 2
-EXIT_ABORTED = 3
+EXIT_OK = 0
+EXIT_USAGE = 2  # a bad name, number, file or path: one line on stderr
+EXIT_ABORTED = 3  # the run aborted (diverged, NaN, solver exception); its log is finalised
+EXIT_CRITERIA = 4  # a maneuver criterion failed (viper run, viper metrics)
+EXIT_INTERNAL = 70  # a bug in viper (EX_SOFTWARE); VIPER_TRACEBACK=1 shows where
+EXIT_INTERRUPTED = 130  # Ctrl-C
+
+EXIT_CODES = f"""exit codes:
+  {EXIT_OK}    ok
+  {EXIT_USAGE}    bad input: a name, number, file or path (one line on stderr says which,
+       and what is allowed)
+  {EXIT_ABORTED}    viper run: the run aborted (diverged, NaN command, solver exception); the
+       log up to then is finalised and its path printed
+  {EXIT_CRITERIA}    viper run, viper metrics: a criterion of the maneuver failed
+  {EXIT_INTERNAL}   an internal error (a bug: VIPER_TRACEBACK=1 shows the traceback)
+  {EXIT_INTERRUPTED}  interrupted (Ctrl-C); a run's log up to then is finalised
+  viper fidelity exits 1 when a fidelity target is missed."""
+
+#: Bounds of `viper run`'s numbers (beyond them a run is a typo, or would never end).
+MAX_DURATION_S = 3600.0
+MAX_PLANT_RATE_HZ = 10_000.0
+MAX_SEED = 2**32 - 1
 
 
 class UserError(Exception):
     """An error in what the user asked for; printed as one line."""
 
 
-def _positive(kind: type) -> Callable[[str], float]:
+# --------------------------------------------------------------------------- parsing
+class _Help(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Every option's help ends with its default, unless it has none to show (None, False)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        d = action.default
+        if "%(default)" in text or d is None or d is False or d is argparse.SUPPRESS:
+            return text
+        if action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
+            return f"{text} (default: %(default)s)"
+        return text
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors and the defaults in every help (subparsers inherit it)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", _Help)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {_one_line(message)} "
+                              f"(see {self.prog} --help)\n")
+
+
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
+def _number(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number")
+    return v
+
+
+def _finite(text: str) -> float:
+    return _number(text)
+
+
+def _positive(text: str) -> float:
+    v = _number(text)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
+    return v
+
+
+def _non_negative(text: str) -> float:
+    v = _number(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return v
+
+
+def _bounded(lo: float, hi: float, unit: str) -> Callable[[str], float]:
+    """A finite number in lo < v <= hi (lo itself excluded when 0)."""
     def parse(text: str) -> float:
-        try:
-            v = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not v > 0 or v != v or v == float("inf"):
-            raise argparse.ArgumentTypeError(f"{text!r} must be a positive finite number")
+        v = _number(text)
+        if not (lo < v <= hi if lo == 0 else lo <= v <= hi):
+            low = f"> {lo:g}" if lo == 0 else f">= {lo:g}"
+            raise argparse.ArgumentTypeError(f"{text!r} {unit} is out of range; allowed: "
+                                             f"{low} and <= {hi:g} {unit}")
         return v
 
     return parse
 
 
-def _finite(text: str) -> float:
+def _seed(text: str) -> int:
     try:
-        v = float(text)
+        v = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if v != v or abs(v) == float("inf"):
-        raise argparse.ArgumentTypeError(f"{text!r} must be finite")
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if not 0 <= v <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"{text!r} is out of range; allowed: 0..{MAX_SEED}")
     return v
+
+
+def _no_constant(name: str) -> NoReturn:
+    raise ValueError(f"{name} is not a finite number")
+
+
+def _key_value(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` of ``--option``: VALUE as JSON if it parses (numbers, true, lists,
+    objects), else the string itself; NaN and infinities are refused."""
+    key, eq, raw = text.partition("=")
+    key = key.strip()
+    if not eq or not key:
+        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE (e.g. N=20, "
+                                         "solver=\"daqp\", q=[1, 10])")
+    try:
+        value = json.loads(raw, parse_constant=_no_constant)
+    except ValueError as e:
+        if "finite" in str(e):
+            raise argparse.ArgumentTypeError(f"{text!r}: {e}; allowed: finite numbers") from None
+        value = raw
+    return key, value
+
+
+def _options(pairs: list[tuple[str, Any]] | None, flag: str) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in pairs or []:
+        if k in out:
+            raise UserError(f"{flag} {k} is given twice ({out[k]!r} and {v!r}); allowed: once")
+        out[k] = v
+    return out
 
 
 # --------------------------------------------------------------------------- run
@@ -52,35 +165,57 @@ def _finite(text: str) -> float:
 def _add_run(sub: argparse._SubParsersAction) -> None:
     from harness.registry import names
 
-    p = sub.add_parser("run", help="fly a maneuver headless and write its MCAP log")
+    p = sub.add_parser("run", help="fly a maneuver headless, write its MCAP log, print a summary",
+                       description="Fly one maneuver headless and write its MCAP log; then print "
+                       "the run's summary (outcome, metrics per tracked signal and step, the "
+                       "maneuver's criteria, limit violations, compute) and exit 3 if it "
+                       "aborted, 4 if a criterion failed.", epilog=EXIT_CODES)
     p.add_argument("maneuver", help="shipped maneuver name (see `viper list`) or a .toml file")
     p.add_argument("--controller", default="lqr",
                    help=f"one of: {', '.join(names('controller'))}")
     p.add_argument("--plant", default="jsbsim", help=f"one of: {', '.join(names('plant'))}")
-    p.add_argument("--out", type=Path, help="log path (default logs/<maneuver>-...mcap)")
-    p.add_argument("--duration", type=_positive(float), help="seconds (default: the maneuver's)")
-    p.add_argument("--vt", type=_positive(float), help="trim true airspeed, ft/s")
-    p.add_argument("--alt", type=_finite, help="trim altitude, ft")
-    p.add_argument("--target-deg", type=_finite, help="alpha target of the maneuver, deg")
-    p.add_argument("--seed", type=int, default=0, help="seeds sensor noise and turbulence")
-    p.add_argument("--fault", help="shipped fault schedule (see `viper list`) or a .toml file")
+    p.add_argument("--out", type=Path,
+                   help="log path (default: logs/<maneuver>-<controller>-<plant>-<time>.mcap)")
+    p.add_argument("--duration", type=_bounded(0, MAX_DURATION_S, "s"),
+                   help="simulated seconds (default: the maneuver's)")
+    p.add_argument("--vt", type=_positive, help="trim true airspeed, ft/s (default: the "
+                   "maneuver's, 500 for the shipped F-16 maneuvers)")
+    p.add_argument("--alt", type=_finite, help="trim altitude, ft (default: the maneuver's, "
+                   "15000 for the shipped F-16 maneuvers)")
+    p.add_argument("--target-deg", type=_finite,
+                   help="alpha target of the maneuver, deg (default: the maneuver's)")
+    p.add_argument("--seed", type=_seed, default=0,
+                   help=f"seeds sensor noise and turbulence, 0..{MAX_SEED}")
+    p.add_argument("--fault", help="shipped fault schedule (see `viper list`) or a .toml file "
+                   "(default: none)")
     p.add_argument("--sensors", default="full", help=f"one of: {', '.join(names('sensors'))}")
-    p.add_argument("--estimator", help="default: the sensor preset's")
-    p.add_argument("--plant-rate", type=_positive(float), default=100.0, help="Hz (>= 100)")
-    p.add_argument("--control-period", type=_positive(float), default=0.02,
+    p.add_argument("--estimator", help=f"one of: {', '.join(names('estimator'))} (default: the "
+                   "sensor preset's, see `viper list`)")
+    p.add_argument("--option", type=_key_value, action="append", metavar="KEY=VALUE",
+                   help="a controller option (repeatable; VALUE is JSON if it parses, else a "
+                   "string), e.g. --option N=30 --option solver=daqp")
+    p.add_argument("--estimator-option", type=_key_value, action="append", metavar="KEY=VALUE",
+                   help="an estimator option, as --option")
+    p.add_argument("--plant-rate", type=_bounded(100, MAX_PLANT_RATE_HZ, "Hz"), default=100.0,
+                   help="plant steps per second, Hz")
+    p.add_argument("--control-period", type=_positive, default=0.02,
                    help="s, a whole number of plant steps")
     p.add_argument("--delay", action="store_true", help="model a one-period computation delay")
     p.add_argument("--realtime", action="store_true",
                    help="pace to the wall clock and count deadline misses")
-    p.add_argument("--turbulence", type=int, default=0, choices=range(8),
-                   help="JSBSim milspec turbulence severity 0..7")
+    p.add_argument("--turbulence", type=int, default=0, choices=range(8), metavar="0..7",
+                   help="JSBSim milspec turbulence severity 0..7 (seeded)")
     p.add_argument("--wind", type=_finite, nargs=3, metavar=("N", "E", "D"),
-                   help="steady wind, NED ft/s")
+                   help="steady wind, NED ft/s (default: none)")
     p.add_argument("--gust", type=_finite, nargs=5, metavar=("N", "E", "D", "START", "LEN"),
-                   help="1-cos gust: peak NED ft/s, start s, duration s")
+                   help="1-cos gust: peak NED ft/s, start s (>= 0), duration s (> 0) "
+                        "(default: none)")
     p.add_argument("--moment-disturbance", type=_finite, nargs=3, metavar=("L", "M", "N"),
                    help="constant body-axis moment the plant adds from t = 0 (roll, pitch, "
-                        "yaw; lbf ft), unmodelled by every controller (offset-free tests)")
+                        "yaw; lbf ft), unmodelled by every controller (offset-free tests) "
+                        "(default: none)")
+    p.add_argument("--quiet", "-q", action="store_true",
+                   help="print only the log's path (the exit code still tells the outcome)")
     rr_group = p.add_mutually_exclusive_group()
     rr_group.add_argument("--rerun", action="store_true",
                           help="stream the run live to a newly spawned Rerun viewer")
@@ -94,10 +229,13 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 def cmd_run(a: argparse.Namespace) -> int:
     from aircraft.plant import Wind
     from harness.bridge import RunConfig, default_log_path, run
+    from harness.outputs import check_file
 
     gust = a.gust or (0.0, 0.0, 0.0, 0.0, 0.0)
     if a.gust and not gust[4] > 0:
-        raise UserError(f"--gust duration {gust[4]} s must be > 0")
+        raise UserError(f"--gust duration {gust[4]:g} s; allowed: > 0 s")
+    if a.gust and gust[3] < 0:
+        raise UserError(f"--gust start {gust[3]:g} s; allowed: >= 0 s")
     wind = Wind(steady_ned_fps=tuple(a.wind) if a.wind else (0.0, 0.0, 0.0),
                 gust_ned_fps=tuple(gust[:3]), gust_start_s=gust[3], gust_duration_s=gust[4],
                 turbulence_severity=a.turbulence)
@@ -108,22 +246,56 @@ def cmd_run(a: argparse.Namespace) -> int:
         control_period_s=a.control_period, realtime=a.realtime, delay_periods=int(a.delay),
         wind=wind,
         moment_disturbance_lbsft=tuple(a.moment_disturbance or (0.0, 0.0, 0.0)),
+        controller_options=_options(a.option, "--option"),
+        estimator_options=_options(a.estimator_option, "--estimator-option"),
     )
-    cfg.out = a.out or default_log_path(cfg)
+    cfg.out = check_file(a.out or default_log_path(cfg), "log", ".mcap")
+    if a.rerun_save is not None:
+        check_file(a.rerun_save, "--rerun-save recording", ".rrd")
     sinks = _rerun_sinks(a, cfg)
     try:
-        res = run(cfg, extra_sinks=sinks, progress=sys.stderr.isatty())
+        res = run(cfg, extra_sinks=sinks, progress=not a.quiet)
     except KeyboardInterrupt:
-        print(f"aborted: interrupted (Ctrl-C); the log up to then is in {cfg.out}",
-              file=sys.stderr)
-        return 130
-    if res.status != "ok":
-        print(f"aborted: {res.reason}; the log up to then is in {res.log_path}", file=sys.stderr)
-        return EXIT_ABORTED
-    rt = f", {res.deadline_misses} deadline misses" if cfg.realtime else ""
+        where = f"; the log up to then is in {cfg.out}" if Path(cfg.out).exists() else ""
+        print(f"viper run: interrupted (Ctrl-C){where}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except (TypeError, KeyError, IndexError, AttributeError) as e:
+        # raised while the controller or estimator was built from its options: a bad value
+        if not (cfg.controller_options or cfg.estimator_options):
+            raise
+        given = {**cfg.controller_options, **cfg.estimator_options}
+        raise UserError(f"options {json.dumps(given)} were refused ({type(e).__name__}: {e}); "
+                        f"see the options of {cfg.controller!r}") from None
+    return _run_summary(res, a.quiet)
+
+
+def _run_summary(res: Any, quiet: bool) -> int:
+    """Print the run's verdict (or only its log's path) and return its exit code."""
+    from harness.log import LogError, read_run
+    from harness.metrics import run_metrics
+    from harness.report import failed_criteria, table, verdict
+
+    aborted = res.status != "ok"
+    if aborted:
+        print(f"viper run: aborted: {_one_line(res.reason)}; the log up to then is in "
+              f"{res.log_path}", file=sys.stderr)
+    try:
+        log = read_run(res.log_path)
+        m = run_metrics(log)
+    except LogError as e:  # the log was finalised; reading it back failing is worth saying
+        print(f"viper run: the log {res.log_path} cannot be read back: {e}", file=sys.stderr)
+        return EXIT_ABORTED if aborted else EXIT_INTERNAL
+    code = EXIT_ABORTED if aborted else EXIT_CRITERIA if failed_criteria(m) else EXIT_OK
+    if quiet:
+        print(res.log_path)
+        return code
+    rt = f", {res.deadline_misses} deadline misses" if log.metadata.get("run", {}).get(
+        "realtime") else ""
     print(f"log: {res.log_path}  ({res.plant_steps} plant steps, {res.control_steps} control "
           f"steps, {res.wall_s:.2f} s wall{rt})")
-    return 0
+    print(table([log], [m]))
+    print(verdict(log, m))
+    return code
 
 
 def _rerun_sinks(a: argparse.Namespace, cfg) -> list:
@@ -144,94 +316,107 @@ def _rerun_sinks(a: argparse.Namespace, cfg) -> list:
 
 
 def _add_replay(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("replay", help="show a finished run in Rerun, from its MCAP log")
-    p.add_argument("log", type=Path)
+    p = sub.add_parser("replay", help="show a finished run in Rerun, from its MCAP log",
+                       description="Feed a run's MCAP log to Rerun through the same logging "
+                       "code as the live stream: to a spawned viewer (default), a running one, "
+                       "or an .rrd file.")
+    p.add_argument("log", type=Path, help="a run's .mcap log")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--save", type=Path, metavar="PATH.rrd", help="write an .rrd file instead")
-    g.add_argument("--connect", metavar="URL", help="send to a running viewer at URL")
+    g.add_argument("--connect", metavar="URL", help="send to a running viewer at URL "
+                   "(rerun+http://HOST:9876/proxy)")
     p.set_defaults(func=cmd_replay)
 
 
 def cmd_replay(a: argparse.Namespace) -> int:
+    from harness.outputs import check_file, make_parents
     from harness.rerun_view import replay
 
-    if not a.log.exists():
-        raise UserError(f"log {str(a.log)!r} does not exist")
+    _check_log(a.log)
+    if a.save is not None:
+        make_parents(check_file(a.save, "recording", ".rrd"), "recording")
     sink = replay(a.log, save=a.save, connect=a.connect)
     where = a.save or a.connect or "a spawned viewer"
     print(f"replayed {a.log} to {where} ({sink.recording_name})")
     return 0
 
 
-# --------------------------------------------------------------------------- metrics
+# --------------------------------------------------------------------------- metrics, plot
 
 
-def _add_metrics(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("metrics", help="tracking metrics of a run, from its log")
-    p.add_argument("log", type=Path)
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(func=cmd_metrics)
+def _check_log(path: Path) -> None:
+    from harness.log import log_problem
+
+    why = log_problem(path)
+    if why is not None:
+        raise UserError(f"log {str(path)!r} {why}")
 
 
 def _read_log(path: Path):
     from harness.log import read_run
 
-    if not path.exists():
-        raise UserError(f"log {str(path)!r} does not exist")
-    try:
-        return read_run(path)
-    except Exception as e:
-        raise UserError(f"log {str(path)!r} cannot be read ({e}); if the run was killed, "
-                        f"try `viper recover {path}`") from None
+    _check_log(path)
+    return read_run(path)  # LogError (a ValueError) for what the quick check cannot see
+
+
+def _add_metrics(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("metrics", help="tracking metrics of runs from their logs, a column per "
+                       "run; exits 4 on a failed criterion",
+                       description="Rise time (10-90 %%), settling time (2 %%), overshoot and "
+                       "steady-state error of every step of every tracked signal; the "
+                       "maneuver's criteria as the log recorded them; limit violations; "
+                       "compute time as the bridge timed it. One log: one column; several: a "
+                       "column each. Exits 4 when a criterion of any run failed.",
+                       epilog=EXIT_CODES)
+    p.add_argument("logs", type=Path, nargs="+", metavar="LOG", help="a run's .mcap log")
+    p.add_argument("--json", action="store_true", help="print JSON instead (code units, named "
+                   "in its 'units' map): one object for one log, a list for several")
+    p.set_defaults(func=cmd_metrics)
 
 
 def cmd_metrics(a: argparse.Namespace) -> int:
     from harness.metrics import run_metrics
+    from harness.report import failed_criteria, table
 
-    m = run_metrics(_read_log(a.log))
+    runs = [_read_log(p) for p in a.logs]
+    ms = [run_metrics(r) for r in runs]
     if a.json:
-        print(json.dumps(m, indent=2, default=float))
-        return 0
-    print(f"{'signal':8} {'rise 10-90% s':>14} {'settle 2% s':>12} {'overshoot %':>12} "
-          f"{'ss error':>10}")
-    for name, v in m.items():
-        if isinstance(v, dict) and "rise_time_s" in v:
-            sse = v["steady_state_error"]
-            sse = None if sse is None else to_display(name, sse)
-            print(f"{name:8} {_fmt(v['rise_time_s']):>14} {_fmt(v['settling_time_s']):>12} "
-                  f"{_fmt(v['overshoot_pct']):>12} {_fmt(sse):>10} {display_unit(name)}")
-    lv, c = m.get("limit_violations"), m.get("compute")
-    if lv is not None:
-        print(f"limit violations: {lv['count']} samples, {lv['duration_s']:.2f} s")
-    if c is not None:
-        print(f"compute per control step (timed by the {c['timed_by']}): median "
-              f"{_fmt(c['solve_time_median_ms'])} ms, max {_fmt(c['solve_time_max_ms'])} ms over "
-              f"{c['control_steps']} steps; status {json.dumps(c['status'])}")
-        if c["estimator_time_median_ms"] is not None:
-            print(f"estimator per control step: median {_fmt(c['estimator_time_median_ms'])} ms, "
-                  f"max {_fmt(c['estimator_time_max_ms'])} ms")
-    for name, r in m.get("criteria", {}).items():
-        print(f"criterion {name}: {_fmt(r['value'])} vs {r['limit']:g} "
-              f"{'passed' if r['passed'] else 'FAILED'}  ({r['what']})")
-    return 0
+        data = ms[0] if len(ms) == 1 else ms
+        print(json.dumps(data, indent=2, default=float))
+    else:
+        print(table(runs, ms))
+    return EXIT_CRITERIA if any(failed_criteria(m) for m in ms) else EXIT_OK
 
 
-def _fmt(v: float | None) -> str:
-    return "-" if v is None or v != v else f"{v:.3f}"
+#: Figure formats ``viper plot --out`` writes (by suffix).
+PLOT_FORMATS = (".png", ".pdf", ".svg")
 
 
 def _add_plot(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("plot", help="PNG of a run's tracking and surfaces, from its log")
-    p.add_argument("log", type=Path)
-    p.add_argument("--out", type=Path, help="default: <log>.png")
+    p = sub.add_parser("plot", help="figure of runs' tracking and surfaces from their logs, "
+                       "overlaid", description="Each tracked signal (truth against reference) "
+                       "and each surface (actual, command, the limits in force) of one run, or "
+                       "of several overlaid, labelled by controller, fault and seed; aborted "
+                       "and recovered runs are marked.")
+    p.add_argument("logs", type=Path, nargs="+", metavar="LOG", help="a run's .mcap log")
+    p.add_argument("--out", type=Path, help="figure path, .png, .pdf or .svg (default: "
+                   "<log>.png for one log; needed for several)")
     p.set_defaults(func=cmd_plot)
 
 
 def cmd_plot(a: argparse.Namespace) -> int:
+    from harness.outputs import check_file, make_parents
     from harness.plots import run_figure
 
-    out = a.out or a.log.with_suffix(".png")
-    print(f"plot: {run_figure(_read_log(a.log), out)}")
+    if a.out is None and len(a.logs) > 1:
+        raise UserError(f"{len(a.logs)} logs to overlay need --out PATH.png")
+    out = a.out or a.logs[0].with_suffix(".png")
+    if out.suffix.lower() not in PLOT_FORMATS:
+        raise UserError(f"--out {str(out)!r}: format {out.suffix or '(none)'!r}; allowed: "
+                        f"{', '.join(PLOT_FORMATS)}")
+    check_file(out, "figure", ".png")
+    runs = [_read_log(p) for p in a.logs]
+    print(f"plot: {run_figure(runs, make_parents(out, 'figure'))}")
     return 0
 
 
@@ -239,11 +424,13 @@ def cmd_plot(a: argparse.Namespace) -> int:
 
 
 def _add_trim(sub: argparse._SubParsersAction) -> None:
+    from harness.registry import names
+
     p = sub.add_parser("trim", help="straight-and-level trim of a plant")
-    p.add_argument("--vt", type=_positive(float), default=500.0, help="ft/s")
-    p.add_argument("--alt", type=_finite, default=15000.0, help="ft")
-    p.add_argument("--plant", default="jsbsim")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--vt", type=_positive, default=500.0, help="true airspeed, ft/s")
+    p.add_argument("--alt", type=_finite, default=15000.0, help="altitude, ft")
+    p.add_argument("--plant", default="jsbsim", help=f"one of: {', '.join(names('plant'))}")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_trim)
 
 
@@ -251,6 +438,7 @@ def cmd_trim(a: argparse.Namespace) -> int:
     from aircraft.states import INPUT_NAMES, STATE_NAMES
     from harness import registry
 
+    registry.get("plant", a.plant)
     t = registry.build("plant", a.plant, dt_s=0.01).trim(a.vt, a.alt)
     out = {
         "vt_fps": a.vt, "alt_ft": a.alt,
@@ -262,11 +450,12 @@ def cmd_trim(a: argparse.Namespace) -> int:
     if a.json:
         print(json.dumps(out, indent=2))
     else:
+        from aircraft.states import display_unit
+
         print(f"trim at Vt {a.vt:g} ft/s, h {a.alt:g} ft ({a.plant}):")
-        for n, v in out["state"].items():
-            print(f"  {n:9} {to_display(n, v):12.4f}")
-        for n, v in out["input"].items():
-            print(f"  {n:9} {to_display(n, v):12.4f}")
+        for n, v in (*out["state"].items(), *out["input"].items()):
+            unit = "0..1" if n == "throttle" else display_unit(n)
+            print(f"  {n:9} {to_display(n, v):12.4f} {unit}")
     return 0
 
 
@@ -338,24 +527,29 @@ def _fits(section: str, d: dict) -> str:
 
 
 def _add_recover(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("recover", help="recover a log whose run was killed (no footer)")
-    p.add_argument("log", type=Path)
-    p.add_argument("--out", type=Path, help="default: <log>.recovered.mcap")
+    p = sub.add_parser("recover", help="recover a log whose run was killed (no footer)",
+                       description="Rebuild a readable log from one whose run was killed "
+                       "(SIGKILL, power loss): everything up to its last complete chunk. A "
+                       "file that is not MCAP is refused and nothing is written.")
+    p.add_argument("log", type=Path, help="the torn .mcap log")
+    p.add_argument("--out", type=Path, help="where to write (default: <log>.recovered.mcap)")
     p.set_defaults(func=cmd_recover)
 
 
 def cmd_recover(a: argparse.Namespace) -> int:
-    from harness.log import recover
+    from harness.log import log_problem, recover
+    from harness.outputs import check_file
 
-    if not a.log.exists():
-        raise UserError(f"log {str(a.log)!r} does not exist")
-    out = a.out or a.log.with_suffix(".recovered.mcap")
-    rep = recover(a.log, out)
+    why = log_problem(a.log)
+    if why is not None and not why.startswith("is an incomplete MCAP log"):
+        raise UserError(f"log {str(a.log)!r} {why}")
+    out = check_file(a.out or a.log.with_suffix(".recovered.mcap"), "recovered log", ".mcap")
+    rep = recover(a.log, out)  # reads all it keeps first; writes (and makes folders) only then
     print(f"recovered: {out}  ({rep})")
     return 0
 
 
-# --------------------------------------------------------------------------- main
+# --------------------------------------------------------------------------- passthrough
 
 #: Subcommands whose own parser lives in their module: ``viper <words> ARGS`` calls
 #: ``module:main(ARGS)``. Dispatched before argparse, which cannot hand options on untouched.
@@ -366,6 +560,9 @@ PASSTHROUGH: dict[tuple[str, ...], tuple[str, str]] = {
                     "surrogate and model fidelity against JSBSim; exits 1 on a missed target"),
 }
 
+#: The pip extra that brings a package a command may need.
+EXTRAS = {"torch": "train"}
+
 
 def _call(target: str, argv: list[str]) -> int:
     import importlib
@@ -373,10 +570,13 @@ def _call(target: str, argv: list[str]) -> int:
     module, func = target.split(":")
     try:
         main_ = getattr(importlib.import_module(module), func)
-    except ImportError as e:
-        hint = " (pip install -e '.[train]')" if e.name == "torch" else ""
-        raise UserError(f"{module} needs a package that is not installed: {e.name}{hint}") from None
-    return int(main_(argv) or 0)
+        return int(main_(argv) or 0)
+    except ModuleNotFoundError as e:
+        if e.name is None or e.name.split(".")[0] not in EXTRAS:
+            raise
+        extra = EXTRAS[e.name.split(".")[0]]
+        raise UserError(f"this command needs {e.name}, which is not installed; install the "
+                        f"{extra!r} extra: pip install -e '.[{extra}]'") from None
 
 
 def _add_surrogates(sub: argparse._SubParsersAction) -> None:
@@ -384,17 +584,36 @@ def _add_surrogates(sub: argparse._SubParsersAction) -> None:
     s = sub.add_parser("surrogate", help="NN surrogates of the aero tables: `surrogate train`")
     train_help = PASSTHROUGH[("surrogate", "train")][1]
     s.add_subparsers(metavar="train").add_parser("train", help=train_help)
+    s.set_defaults(func=_missing_subcommand(s, ("train",)))
     sub.add_parser("fidelity", help=PASSTHROUGH[("fidelity",)][1])
+
+
+def _missing_subcommand(p: argparse.ArgumentParser, allowed: Sequence[str]
+                        ) -> Callable[[argparse.Namespace], int]:
+    def refuse(_a: argparse.Namespace) -> int:
+        raise UserError(f"{p.prog} needs a subcommand; allowed: {', '.join(allowed)}")
+
+    return refuse
+
+
+# --------------------------------------------------------------------------- analyze
 
 
 def _add_analyze(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("analyze", help="the CasADi model at a trim: ranks per sensor preset, "
                        "modes and MIL-F-8785C levels (dissertation 5.3-5.4, appendix)")
-    p.add_argument("--vt", type=_positive(float), default=500.0, help="ft/s")
-    p.add_argument("--alt", type=_finite, default=20000.0, help="ft")
-    p.add_argument("--surrogate", action="store_true", help="aero from the NN surrogate")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--vt", type=_positive, default=500.0, help="trim true airspeed, ft/s")
+    p.add_argument("--alt", type=_finite, default=20000.0, help="trim altitude, ft (the "
+                   "dissertation's chapter 5 condition)")
+    p.add_argument("--surrogate", action="store_true", help="aero from the NN surrogate "
+                   "(default: JSBSim's tables)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_analyze)
+
+
+def _level_text(level: int) -> str:
+    """MIL-F-8785C defines levels 1-3; analysis reports 4 for a mode that meets none."""
+    return f"level {level}" if level in (1, 2, 3) else "worse than level 3"
 
 
 def cmd_analyze(a: argparse.Namespace) -> int:
@@ -418,8 +637,9 @@ def cmd_analyze(a: argparse.Namespace) -> int:
             "lie_rank": analysis.lie_observability(f16, t.x, t.u, name)[0]}
     for m in analysis.modes(am, analysis.n_alpha(f16, t.x, t.u)):
         out["modes"].append({"name": m.name, "eig": [m.eig.real, m.eig.imag], "wn_rad_s": m.wn,
-                             "zeta": m.zeta, "tau_s": m.tau_s, "level": m.level,
-                             "criteria": m.criteria})
+                             "zeta": m.zeta, "tau_s": m.tau_s,
+                             "level": m.level if m.level in (1, 2, 3) else None,
+                             "level_text": _level_text(m.level), "criteria": m.criteria})
     if a.json:
         print(json.dumps(out, indent=2))
         return 0
@@ -431,8 +651,11 @@ def cmd_analyze(a: argparse.Namespace) -> int:
     for m in out["modes"]:
         tau = "" if m["tau_s"] is None else f", tau {m['tau_s']:.2f} s"
         print(f"  {m['name']:13} wn {m['wn_rad_s']:.3f} rad/s, zeta {m['zeta']:.3f}{tau}: "
-              f"level {m['level']} ({m['criteria']})")
+              f"{m['level_text']} ({m['criteria']})")
     return 0
+
+
+# --------------------------------------------------------------------------- studies, main
 
 
 def _add_studies(sub: argparse._SubParsersAction) -> None:
@@ -443,16 +666,48 @@ def _add_studies(sub: argparse._SubParsersAction) -> None:
         registry.load("study", name)(sub)
 
 
+def _check_study_out(args: argparse.Namespace) -> None:
+    """A study's ``--out`` is a folder: refuse one that cannot be, before the study's work."""
+    from harness import registry
+    from harness.outputs import check_folder
+
+    if args.command in registry.names("study") and getattr(args, "out", None) is not None:
+        check_folder(args.out, f"{args.command} --out folder")
+
+
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
     _add_run, _add_replay, _add_metrics, _add_plot, _add_trim, _add_list, _add_recover,
     _add_studies, _add_analyze, _add_surrogates,
 ]
 
 
+class _Version(argparse.Action):
+    """``--version``: the package version and the git commit (looked up only when asked)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS,
+                 **kw: Any) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kw)
+
+    def __call__(self, parser: argparse.ArgumentParser, *_args: Any) -> NoReturn:
+        print(version_text())
+        parser.exit(0)
+
+
+def version_text() -> str:
+    """``viper 0.1.0 (git 1f43f04, modified)``: the version and the commit, where known."""
+    from harness.log import versions
+
+    v = versions()
+    commit = v.get("git_commit", "unknown")
+    git = "" if commit == "unknown" else f" (git {commit[:12]}" + (
+        ", modified" if v.get("git_dirty") == "yes" else "") + ")"
+    return f"viper {v['viper']}{git}"
+
+
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="viper", description="F-16 co-simulation: JSBSim truth plant, MPC controllers, "
-        "MCAP logs, Rerun views")
+    p = _Parser(prog="viper", description="F-16 co-simulation: JSBSim truth plant, MPC "
+                "controllers, MCAP logs, Rerun views", epilog=EXIT_CODES)
+    p.add_argument("--version", action=_Version, help="print the version and git commit")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in SUBCOMMANDS:
         add(sub)
@@ -465,16 +720,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     # Piped into `head`: end quietly, as a Unix tool does, rather than a BrokenPipe traceback.
     signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     argv = list(sys.argv[1:] if argv is None else argv)
-    command = argv[0] if argv else ""
+    command = argv[0] if argv and not argv[0].startswith("-") else ""
+    prog = f"viper {command}".strip()
     try:
         for words, (target, _) in PASSTHROUGH.items():
             if tuple(argv[: len(words)]) == words:
                 return _call(target, argv[len(words):])
         args = parser().parse_args(argv)
+        _check_study_out(args)
         return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted (Ctrl-C)", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except (UserError, ValueError, TrimError) as e:
-        print(f"viper {command}: error: {e}", file=sys.stderr)
+        print(f"{prog}: error: {_one_line(e)}", file=sys.stderr)
         return EXIT_USAGE
+    except OSError as e:  # a path the checks above did not foresee (a full disk, a race)
+        where = f" {e.filename!r}" if e.filename else ""
+        print(f"{prog}: error: cannot use{where}: {e.strerror or _one_line(e)}", file=sys.stderr)
+        return EXIT_USAGE
+    except Exception as e:
+        if os.environ.get("VIPER_TRACEBACK"):
+            raise
+        print(f"{prog}: internal error: {type(e).__name__}: {_one_line(e)} (a bug in viper; "
+              "VIPER_TRACEBACK=1 shows where)", file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

@@ -130,8 +130,9 @@ def test_the_log_holds_the_maneuver_as_flown(tmp_path, capsys):
     man = tmp_path / "climb-check.toml"
     man.write_text(maneuvers.SHIPPED_DIR.joinpath("pullup.toml").read_text())
     out = tmp_path / "run.mcap"
+    # exit 4: hold never settles on the target, so settling_time_max_s fails
     assert main(["run", str(man), "--controller", "hold", "--duration", "1",
-                 "--target-deg", "20", "--out", str(out)]) == 0
+                 "--target-deg", "20", "--out", str(out)]) == 4
     man.write_text(man.read_text().replace("alpha_max_deg = 45.0", "alpha_max_deg = 1.0"))
     log = read_run(out)
     flown = log.metadata["maneuver"]
@@ -140,6 +141,7 @@ def test_the_log_holds_the_maneuver_as_flown(tmp_path, capsys):
                                             "values": [alpha0, 20 * DEG, alpha0]}
     assert flown["criteria"] == {"alpha_max_deg": 45.0, "settling_time_max_s": 3.0}
     capsys.readouterr()
-    assert main(["metrics", str(out), "--json"]) == 0
+    assert main(["metrics", str(out), "--json"]) == 4
     c = json.loads(capsys.readouterr().out)["criteria"]
     assert c["alpha_max_deg"]["limit"] == 45.0 and c["alpha_max_deg"]["passed"]
+    assert not c["settling_time_max_s"]["passed"]

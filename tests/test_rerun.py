@@ -336,8 +336,9 @@ def test_viper_run_with_rerun_save_logs_the_same_and_replays_the_same(tmp_path, 
     common = ["run", "pullup", "--plant", plant, "--controller", "hold", "--duration", "2",
               "--fault", "elevator-stall"]
     a, b = tmp_path / "plain.mcap", tmp_path / "streamed.mcap"
-    assert main([*common, "--out", str(a)]) == 0
-    assert main([*common, "--out", str(b), "--rerun-save", str(tmp_path / "live.rrd")]) == 0
+    # exit 4: hold on a 2 s pull-up meets none of its criteria (the run itself completes)
+    assert main([*common, "--out", str(a)]) == 4
+    assert main([*common, "--out", str(b), "--rerun-save", str(tmp_path / "live.rrd")]) == 4
     def sim(path):  # every record but the wall-clock fields (they differ run to run)
         return [(tp, t, {k: v for k, v in m.items() if k not in WALL_CLOCK_FIELDS})
                 for tp, t, m in iter_records(path)]
