@@ -490,7 +490,10 @@ def trim(model: F16Model, vt_fps: float, h_ft: float, gamma_rad: float = 0.0) ->
     xd = model.f(x, u)
     res = ca.vertcat(xd[S.VT], xd[S.ALPHA], xd[S.Q])
     rf = ca.rootfinder("trim", "newton", ca.Function("r", [z], [res]),
-                       {"abstol": 1e-10, "max_iter": 100, "error_on_fail": False})
+                       {"abstol": 1e-10, "max_iter": 100, "error_on_fail": False,
+                        # a start far from the trim may meet NaN: the residual below judges
+                        # the result, so CasADi's warnings would only be noise on stderr
+                        "show_eval_warnings": False})
     best = None
     for a0, t0 in ((0.05, 0.3), (0.15, 0.5), (0.3, 0.7), (0.02, 0.15)):
         sol = np.array(rf(ca.DM([a0, -0.02, t0]))).ravel()

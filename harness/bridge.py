@@ -97,7 +97,8 @@ def steps_per_period(plant_rate_hz: float, control_period_s: float) -> int:
         dt = 1.0 / plant_rate_hz
         raise ValueError(
             f"control period {control_period_s} s is not a whole number of plant steps of "
-            f"{dt:g} s ({k:g} steps); allowed: multiples of {dt:g} s"
+            f"{dt:g} s (plant rate {plant_rate_hz} Hz: {k:g} steps); allowed: multiples of "
+            f"{dt:g} s"
         )
     return round(k)
 
@@ -215,6 +216,20 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     controller = registry.build("controller", cfg.controller, ctx)
     estimator = registry.build("estimator", est, replace(ctx, options=dict(cfg.estimator_options)))
 
+    # a plant refuses what it cannot apply (a moment disturbance on a linear model), or cannot
+    # even start from (a wind of 1e30 ft/s), here, before the log exists: that is a
+    # configuration error, not an aborted run
+    try:
+        state = plant.reset(trim, cfg.wind, cfg.seed, tuple(cfg.moment_disturbance_lbsft))
+    except PlantDiverged as e:
+        w = cfg.wind
+        given = [f"{name} {list(v)}" for name, v in (
+            ("wind", w.steady_ned_fps), ("gust", (*w.gust_ned_fps, w.gust_start_s,
+                                                  w.gust_duration_s)),
+            ("moment disturbance", cfg.moment_disturbance_lbsft)) if any(v)]
+        raise ValueError(f"the plant cannot start with {', '.join(given) or 'this trim'}: "
+                         f"{e}") from None
+
     from harness.log import RunLog, versions
 
     path = Path(cfg.out) if cfg.out else default_log_path(cfg)
@@ -237,7 +252,6 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     # plant steps flown, on stderr when it is a terminal (harness.progress)
     shown = bar(n_steps, f"{man.name} with {cfg.controller}", unit="step") if progress else None
     try:
-        state = plant.reset(trim, cfg.wind, cfg.seed, tuple(cfg.moment_disturbance_lbsft))
         sinks.event(0.0, "run_start", f"{man.name} with {cfg.controller} on {cfg.plant}, "
                     f"trim Vt {vt:g} ft/s, h {alt:g} ft, seed {cfg.seed}")
         write(PLANT, 0.0, plant_record(state, u_hold, lim))

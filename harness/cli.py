@@ -9,12 +9,14 @@ the bad value and what is allowed, never a traceback; the exit code says which
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
+import re
 import signal
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -62,12 +64,18 @@ class _Help(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpF
         return text
 
 
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$|^-(inf|infinity|nan)$",
+                              re.IGNORECASE)
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors and the defaults in every help (subparsers inherit it)."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         kwargs.setdefault("formatter_class", _Help)
         super().__init__(*args, **kwargs)
+        # "--alt -1e4" is a number, not an option (argparse alone knows only -1 and -1.5)
+        self._negative_number_matcher = _NEGATIVE_NUMBER
 
     def error(self, message: str) -> NoReturn:
         self.exit(EXIT_USAGE, f"{self.prog}: error: {_one_line(message)} "
@@ -198,7 +206,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    help="an estimator option, as --option")
     p.add_argument("--plant-rate", type=_bounded(100, MAX_PLANT_RATE_HZ, "Hz"), default=100.0,
                    help="plant steps per second, Hz")
-    p.add_argument("--control-period", type=_positive, default=0.02,
+    p.add_argument("--control-period", type=_bounded(0, 10.0, "s"), default=0.02,
                    help="s, a whole number of plant steps")
     p.add_argument("--delay", action="store_true", help="model a one-period computation delay")
     p.add_argument("--realtime", action="store_true",
@@ -570,13 +578,26 @@ def _call(target: str, argv: list[str]) -> int:
     module, func = target.split(":")
     try:
         main_ = getattr(importlib.import_module(module), func)
-        return int(main_(argv) or 0)
+        with _one_line_usage_errors():
+            return int(main_(argv) or 0)
     except ModuleNotFoundError as e:
         if e.name is None or e.name.split(".")[0] not in EXTRAS:
             raise
         extra = EXTRAS[e.name.split(".")[0]]
         raise UserError(f"this command needs {e.name}, which is not installed; install the "
                         f"{extra!r} extra: pip install -e '.[{extra}]'") from None
+
+
+@contextlib.contextmanager
+def _one_line_usage_errors() -> Iterator[None]:
+    """A passthrough module builds a plain argparse parser; while it runs, its usage errors are
+    the one line of :class:`_Parser` too, not argparse's usage block."""
+    original = argparse.ArgumentParser.error
+    argparse.ArgumentParser.error = _Parser.error  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        argparse.ArgumentParser.error = original  # type: ignore[method-assign]
 
 
 def _add_surrogates(sub: argparse._SubParsersAction) -> None:
@@ -626,6 +647,11 @@ def cmd_analyze(a: argparse.Namespace) -> int:
         tables = export.surrogate_tables_function(aero.parse_aero(), export.load())
     f16 = model.build_model(tables_fn=tables)
     t = model.trim(f16, a.vt, a.alt)
+    if not (t.residual < 1e-6 and 0.0 <= t.u[0] <= 1.0):
+        raise UserError(f"the CasADi F-16 has no straight-and-level trim at --vt {a.vt:g} ft/s, "
+                        f"--alt {a.alt:g} ft (residual {t.residual:.3g}, throttle "
+                        f"{t.u[0]:.3g}); allowed: a condition inside the envelope, e.g. the "
+                        "defaults")
     am, bm = analysis.linearise(f16, t.x, t.u)
     out = {"vt_fps": a.vt, "alt_ft": a.alt, "aero": "surrogate" if a.surrogate else "tables",
            "controllability_rank": analysis.controllability_rank(am, bm), "observability": {},
@@ -726,6 +752,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         for words, (target, _) in PASSTHROUGH.items():
             if tuple(argv[: len(words)]) == words:
                 return _call(target, argv[len(words):])
+        if argv and argv[0].startswith("-") and argv[0] not in ("-h", "--help", "--version"):
+            raise UserError(f"unknown option {argv[0]!r} before the command; allowed: --help, "
+                            "--version, or a command (viper --help lists them)")
         args = parser().parse_args(argv)
         _check_study_out(args)
         return int(args.func(args) or 0)

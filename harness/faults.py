@@ -21,7 +21,7 @@ import numpy as np
 
 from aircraft.plant import SurfaceLimits
 from aircraft.states import DEG, INPUT_NAMES, U_MAX, U_MIN, input_index
-from harness.datafiles import read_toml, shipped
+from harness.datafiles import number, read_toml, shipped
 
 SHIPPED_DIR = Path(__file__).parent / "faults"
 
@@ -106,26 +106,49 @@ def _scale(surface: int) -> float:
     return 1.0 if INPUT_NAMES[surface] == "throttle" else DEG
 
 
+def _surface(spec: dict, source: str) -> int:
+    try:
+        return input_index(spec.get("surface", "?"))
+    except ValueError as e:
+        raise ValueError(f"{source}: {e}") from None
+
+
+def _tables(data: dict, key: str, source: str) -> list[dict]:
+    """The array of tables ``[[key]]`` (empty if absent), each checked to be a table."""
+    items = data.get(key, [])
+    if not isinstance(items, list) or not all(isinstance(x, dict) for x in items):
+        raise ValueError(f"{source}: {key} = {items!r}; allowed: [[{key}]] tables")
+    return items
+
+
 def parse(data: dict, source: str = "fault") -> FaultSchedule:
     limits = []
-    for spec in data.get("limit", []):
-        s = input_index(spec.get("surface", "?"))
+    for spec in _tables(data, "limit", source):
+        s = _surface(spec, source)
         bound = spec.get("bound")
         if bound not in ("lower", "upper"):
             raise ValueError(f"{source}: limit bound {bound!r}; allowed: lower, upper")
-        pts = np.asarray(spec.get("points_deg", []), float)
-        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2 or np.any(np.diff(pts[:, 0]) < 0):
-            raise ValueError(f"{source}: limit points_deg must be >= 2 [t_s, value] pairs "
-                             "with non-decreasing times")
+        raw = spec.get("points_deg", [])
+        ok = (isinstance(raw, list) and len(raw) >= 2 and all(
+            isinstance(p, list) and len(p) == 2 and all(
+                isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
+                for v in p) for p in raw))
+        pts = np.asarray(raw, float) if ok else np.zeros((0, 2))
+        if not ok or np.any(np.diff(pts[:, 0]) < 0):
+            raise ValueError(f"{source}: limit points_deg = {raw!r}; allowed: >= 2 [t_s, value] "
+                             "pairs of finite numbers with non-decreasing times")
         limits.append(LimitSchedule(s, bound, pts[:, 0], pts[:, 1] * _scale(s)))
     stuck = []
-    for spec in data.get("stuck", []):
-        s = input_index(spec.get("surface", "?"))
-        start, end = float(spec.get("start_s", 0.0)), float(spec.get("end_s", np.inf))
+    for spec in _tables(data, "stuck", source):
+        s = _surface(spec, source)
+        start = number(spec.get("start_s", 0.0), source, "stuck start_s", minimum=0.0)
+        end = spec.get("end_s", np.inf)
+        end = np.inf if end == np.inf else number(end, source, "stuck end_s")
         if not end > start:
             raise ValueError(f"{source}: stuck end_s = {end} must be after start_s = {start}")
         pos = spec.get("position_deg")
-        stuck.append(Stuck(s, start, end, None if pos is None else float(pos) * _scale(s)))
+        pos = None if pos is None else number(pos, source, "stuck position_deg") * _scale(s)
+        stuck.append(Stuck(s, start, end, pos))
     if not limits and not stuck:
         raise ValueError(f"{source}: a fault schedule needs at least one [[limit]] or [[stuck]]")
     return FaultSchedule(str(data.get("name", Path(source).stem)),

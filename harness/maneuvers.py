@@ -12,11 +12,12 @@ Shipped maneuvers live in ``harness/maneuvers/``; ``viper run path/to/file.toml`
 from __future__ import annotations
 
 import itertools
+import math
 from pathlib import Path
 
 from aircraft.states import DEG, STATE_NAMES
 from controllers.reference import Maneuver, Reference
-from harness.datafiles import read_toml, shipped
+from harness.datafiles import number, read_toml, shipped, table
 
 SHIPPED_DIR = Path(__file__).parent / "maneuvers"
 
@@ -45,15 +46,17 @@ def _signal_and_scale(key: str, where: str) -> tuple[str, float]:
 
 
 def _parse_value(raw: object, scale: float, where: str) -> tuple[float | None, float]:
-    if isinstance(raw, int | float):
+    if isinstance(raw, int | float) and not isinstance(raw, bool) and math.isfinite(raw):
         return float(raw) * scale, 0.0
     if isinstance(raw, str) and raw.replace(" ", "").startswith("trim"):
         rest = raw.replace(" ", "")[4:]
         try:
-            return None, (float(rest) * scale if rest else 0.0)
+            offset = float(rest) if rest else 0.0
         except ValueError:
-            pass
-    raise ValueError(f"{where}: value {raw!r} must be a number, 'trim' or 'trim+X'")
+            offset = math.nan
+        if math.isfinite(offset):
+            return None, offset * scale
+    raise ValueError(f"{where}: value {raw!r} must be a finite number, 'trim' or 'trim+X'")
 
 
 def parse(data: dict, source: str = "") -> Maneuver:
@@ -62,20 +65,22 @@ def parse(data: dict, source: str = "") -> Maneuver:
     for key in ("name", "duration_s", "reference"):
         if key not in data:
             raise ValueError(f"{where}: missing required key {key!r}")
-    duration = float(data["duration_s"])
+    duration = number(data["duration_s"], where, "duration_s")
     if not duration > 0:
         raise ValueError(f"{where}: duration_s = {duration} must be > 0")
-    trim = data.get("trim", {})
+    trim = table(data.get("trim", {}), where, "trim")
     refs: dict[str, Reference] = {}
-    for key, spec in data["reference"].items():
+    for key, spec in table(data["reference"], where, "reference").items():
         signal, scale = _signal_and_scale(key, where)
+        spec = table(spec, where, f"reference.{key}")
         interp = spec.get("interp", "step")
         if interp not in ("step", "linear"):
             raise ValueError(f"{where}: {key}.interp = {interp!r}; allowed: step, linear")
         pts = spec.get("points", [])
-        if not pts or any(len(p) != 2 for p in pts):
+        if (not isinstance(pts, list) or not pts
+                or any(not isinstance(p, list) or len(p) != 2 for p in pts)):
             raise ValueError(f"{where}: {key}.points must be a list of [t_s, value] pairs")
-        times = tuple(float(p[0]) for p in pts)
+        times = tuple(number(p[0], where, f"{key}.points time", minimum=0.0) for p in pts)
         if any(b < a for a, b in itertools.pairwise(times)):
             raise ValueError(f"{where}: {key}.points times {times} must not decrease")
         parsed = [_parse_value(p[1], scale, f"{where}: {key}") for p in pts]
@@ -83,7 +88,8 @@ def parse(data: dict, source: str = "") -> Maneuver:
                                  tuple(o for _, o in parsed), interp)
     from harness.metrics import CRITERIA
 
-    criteria = {k: float(v) for k, v in data.get("criteria", {}).items()}
+    criteria = {k: number(v, where, f"criteria.{k}")
+                for k, v in table(data.get("criteria", {}), where, "criteria").items()}
     for k in criteria:
         if k not in CRITERIA:
             raise ValueError(f"{where}: unknown criterion {k!r}; allowed: {', '.join(CRITERIA)}")
@@ -91,8 +97,8 @@ def parse(data: dict, source: str = "") -> Maneuver:
         name=str(data["name"]),
         description=str(data.get("description", "")),
         duration_s=duration,
-        vt_fps=float(trim.get("vt_fps", 500.0)),
-        alt_ft=float(trim.get("alt_ft", 15000.0)),
+        vt_fps=number(trim.get("vt_fps", 500.0), where, "trim.vt_fps", minimum=0.0),
+        alt_ft=number(trim.get("alt_ft", 15000.0), where, "trim.alt_ft"),
         references=refs,
         criteria=criteria,
         source=source,

@@ -104,4 +104,5 @@ def test_cli_bad_input_is_one_line_and_nonzero(capsys):
     with pytest.raises(SystemExit) as e:
         main(["run", "pullup", "--duration", "-3"])
     assert e.value.code == 2
-    assert "must be a positive finite number" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'-3' s is out of range; allowed: > 0 and <= 3600 s" in err[0]
