@@ -51,8 +51,14 @@ class UserError(Exception):
 
 
 # --------------------------------------------------------------------------- parsing
-class _Help(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
-    """Every option's help ends with its default, unless it has none to show (None, False)."""
+class _Help(argparse.ArgumentDefaultsHelpFormatter):
+    """Every option's help ends with its default, unless it has none to show (None, False);
+    a description is wrapped, a text already broken into lines (the exit codes) kept."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        if "\n" in text:
+            return "".join(indent + line for line in text.splitlines(keepends=True))
+        return super()._fill_text(text, width, indent)
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
@@ -370,7 +376,7 @@ def _read_log(path: Path):
 def _add_metrics(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("metrics", help="tracking metrics of runs from their logs, a column per "
                        "run; exits 4 on a failed criterion",
-                       description="Rise time (10-90 %%), settling time (2 %%), overshoot and "
+                       description="Rise time (10-90 %), settling time (2 %), overshoot and "
                        "steady-state error of every step of every tracked signal; the "
                        "maneuver's criteria as the log recorded them; limit violations; "
                        "compute time as the bridge timed it. One log: one column; several: a "

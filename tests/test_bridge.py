@@ -16,22 +16,6 @@ from harness.metrics import run_metrics
 from tests import stub_controllers
 
 
-@pytest.fixture
-def stub(monkeypatch):
-    """Register a scripted controller under the name 'stub-<action>'."""
-
-    def register(action: str, at_s: float) -> str:
-        name = f"stub-{action}"
-        entry = registry.Entry("controller", name, "test", f"tests.stub_controllers:{name}",
-                               tracks={registry.ANY: ()})
-        monkeypatch.setitem(registry.ENTRIES, ("controller", name), entry)
-        monkeypatch.setattr(stub_controllers, name, stub_controllers.make(action, at_s),
-                            raising=False)
-        return name
-
-    return register
-
-
 def _cfg(tmp_path, name="run", **kw) -> RunConfig:
     kw.setdefault("controller", "hold")
     kw.setdefault("duration_s", 1.0)

@@ -12,10 +12,8 @@ import numpy as np
 import pytest
 
 from aircraft.states import DEG
-from harness import registry
 from harness.cli import EXIT_ABORTED, EXIT_CRITERIA, main
 from harness.log import read_run
-from tests import stub_controllers
 
 
 def _run(argv: list[str]) -> tuple[int, str]:
@@ -135,22 +133,6 @@ def test_controller_options_reach_the_controller_and_bad_ones_are_one_line(tmp_p
     assert not bad.exists()
 
 
-@pytest.fixture
-def stub(monkeypatch):
-    """A scripted controller ('stub-<action>') registered for one test."""
-
-    def register(action: str, at_s: float) -> str:
-        name = f"stub-{action}"
-        entry = registry.Entry("controller", name, "test", f"tests.stub_controllers:{name}",
-                               tracks={registry.ANY: ()})
-        monkeypatch.setitem(registry.ENTRIES, ("controller", name), entry)
-        monkeypatch.setattr(stub_controllers, name, stub_controllers.make(action, at_s),
-                            raising=False)
-        return name
-
-    return register
-
-
 @pytest.mark.parametrize("at_s", [0.0, 0.3])
 def test_an_aborted_run_exits_3_and_is_marked_everywhere(tmp_path, capsys, stub, at_s):
     out = tmp_path / "nan.mcap"
@@ -168,6 +150,17 @@ def test_an_aborted_run_exits_3_and_is_marked_everywhere(tmp_path, capsys, stub,
     assert m["outcome"] == "aborted"
     assert m["criteria"]["settling_time_max_s"]["value"] is None
     assert main(["plot", str(out), "--out", str(tmp_path / "nan.png")]) == 0
+
+
+def test_ctrl_c_exits_130_with_the_log_finalised(tmp_path, capsys, stub):
+    out = tmp_path / "int.mcap"
+    assert main(["run", "pullup", "--controller", stub("interrupt", 0.3), "--duration", "1",
+                 "--out", str(out)]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Ctrl-C" in err[0] and str(out) in err[0]
+    log = read_run(out)
+    assert log.metadata["outcome"]["status"] == "aborted"
+    assert log.plant["t_s"][-1] == pytest.approx(0.3)
 
 
 def test_metrics_of_several_runs_is_one_table_a_column_each(pullup, herbst, tmp_path, capsys):
