@@ -231,9 +231,9 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
                          f"{e}") from None
 
     from harness.log import RunLog, versions
+    from harness.outputs import make_parents
 
-    path = Path(cfg.out) if cfg.out else default_log_path(cfg)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    path = make_parents(Path(cfg.out) if cfg.out else default_log_path(cfg), "log", ".mcap")
     log = RunLog(path, _config_meta(cfg, k, trim.x, trim.u, est, plant.info.airframe), versions(),
                  metadata={"maneuver": maneuver_meta(man, schedule, vt, alt, duration)})
     sinks = _Sinks([log, *extra_sinks])

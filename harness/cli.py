@@ -92,7 +92,7 @@ def _one_line(text: object) -> str:
     return " ".join(str(text).split())
 
 
-def _number(text: str) -> float:
+def _finite(text: str) -> float:
     try:
         v = float(text)
     except ValueError:
@@ -102,28 +102,17 @@ def _number(text: str) -> float:
     return v
 
 
-def _finite(text: str) -> float:
-    return _number(text)
-
-
 def _positive(text: str) -> float:
-    v = _number(text)
+    v = _finite(text)
     if not v > 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be a positive number")
-    return v
-
-
-def _non_negative(text: str) -> float:
-    v = _number(text)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
     return v
 
 
 def _bounded(lo: float, hi: float, unit: str) -> Callable[[str], float]:
     """A finite number in lo < v <= hi (lo itself excluded when 0)."""
     def parse(text: str) -> float:
-        v = _number(text)
+        v = _finite(text)
         if not (lo < v <= hi if lo == 0 else lo <= v <= hi):
             low = f"> {lo:g}" if lo == 0 else f">= {lo:g}"
             raise argparse.ArgumentTypeError(f"{text!r} {unit} is out of range; allowed: "
@@ -266,6 +255,9 @@ def cmd_run(a: argparse.Namespace) -> int:
     cfg.out = check_file(a.out or default_log_path(cfg), "log", ".mcap")
     if a.rerun_save is not None:
         check_file(a.rerun_save, "--rerun-save recording", ".rrd")
+        if Path(a.rerun_save).absolute() == Path(cfg.out).absolute():
+            raise UserError(f"--rerun-save {str(a.rerun_save)!r} is the log's own path; "
+                            "allowed: another file (an .rrd)")
     sinks = _rerun_sinks(a, cfg)
     try:
         res = run(cfg, extra_sinks=sinks, progress=not a.quiet)

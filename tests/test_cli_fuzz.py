@@ -148,6 +148,8 @@ BAD = [
     ("run-rrd-folder", "run " + " ".join(QUICK) + " --rerun-save {folder}", "{folder}"),
     ("run-rrd-under-file", "run " + " ".join(QUICK) + " --rerun-save {file_txt}/x.rrd",
      "{file_txt}"),
+    ("run-rrd-is-the-log", "run " + " ".join(QUICK) + " --out {root}/x.mcap --rerun-save "
+     "{root}/x.mcap", "{root}/x.mcap"),
     ("run-connect-nobody", "run " + " ".join(QUICK) + " --rerun-connect "
      "rerun+http://127.0.0.1:9/proxy", "127.0.0.1:9"),
     ("run-connect-garbage", "run " + " ".join(QUICK) + " --rerun-connect not-a-url",
