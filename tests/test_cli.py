@@ -240,6 +240,25 @@ def test_recover_a_torn_log(pullup, tmp_path, capsys):
     assert (fixed.plant["x"] == full.plant["x"][:n]).all()
 
 
+def test_a_recovered_log_with_no_records_is_reported_not_a_traceback(tmp_path, capsys):
+    """What recover wrote for a non-MCAP file before it refused them: a valid MCAP holding
+    only a "recovered" outcome (the issue's TypeError in metrics)."""
+    from harness.log import _meta_encode
+    from harness.mcap_file import McapFile
+
+    empty = tmp_path / "empty.recovered.mcap"
+    f = McapFile(empty)
+    f.add_metadata("outcome", _meta_encode({"status": "recovered", "reason": "nothing kept"}))
+    f.finish()
+    assert main(["metrics", str(empty)]) == 0
+    out = capsys.readouterr().out
+    assert "RECOVERED (a killed run), records up to t = 0.00 s" in out
+    assert main(["metrics", str(empty), "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["signals"] == [] and m["outcome"] == "recovered"
+    assert main(["plot", str(empty), "--out", str(tmp_path / "empty.png")]) == 0
+
+
 def test_list_names_what_a_run_can_use(capsys):
     assert main(["list"]) == 0
     out = capsys.readouterr().out
