@@ -33,6 +33,7 @@ from aircraft.states import DEG, N_U
 from controllers.base import ControlInput, ControllerContext, Diagnostics
 from controllers.reference import Maneuver, ReferenceSchedule
 from harness import faults, maneuvers, registry
+from harness.progress import bar
 from harness.topics import CONTROL, EVENTS, PLANT
 
 
@@ -96,7 +97,8 @@ def steps_per_period(plant_rate_hz: float, control_period_s: float) -> int:
         dt = 1.0 / plant_rate_hz
         raise ValueError(
             f"control period {control_period_s} s is not a whole number of plant steps of "
-            f"{dt:g} s ({k:g} steps); allowed: multiples of {dt:g} s"
+            f"{dt:g} s (plant rate {plant_rate_hz} Hz: {k:g} steps); allowed: multiples of "
+            f"{dt:g} s"
         )
     return round(k)
 
@@ -214,10 +216,24 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     controller = registry.build("controller", cfg.controller, ctx)
     estimator = registry.build("estimator", est, replace(ctx, options=dict(cfg.estimator_options)))
 
-    from harness.log import RunLog, versions
+    # a plant refuses what it cannot apply (a moment disturbance on a linear model), or cannot
+    # even start from (a wind of 1e30 ft/s), here, before the log exists: that is a
+    # configuration error, not an aborted run
+    try:
+        state = plant.reset(trim, cfg.wind, cfg.seed, tuple(cfg.moment_disturbance_lbsft))
+    except PlantDiverged as e:
+        w = cfg.wind
+        given = [f"{name} {list(v)}" for name, v in (
+            ("wind", w.steady_ned_fps), ("gust", (*w.gust_ned_fps, w.gust_start_s,
+                                                  w.gust_duration_s)),
+            ("moment disturbance", cfg.moment_disturbance_lbsft)) if any(v)]
+        raise ValueError(f"the plant cannot start with {', '.join(given) or 'this trim'}: "
+                         f"{e}") from None
 
-    path = Path(cfg.out) if cfg.out else default_log_path(cfg)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    from harness.log import RunLog, versions
+    from harness.outputs import make_parents
+
+    path = make_parents(Path(cfg.out) if cfg.out else default_log_path(cfg), "log", ".mcap")
     log = RunLog(path, _config_meta(cfg, k, trim.x, trim.u, est, plant.info.airframe), versions(),
                  metadata={"maneuver": maneuver_meta(man, schedule, vt, alt, duration)})
     sinks = _Sinks([log, *extra_sinks])
@@ -233,8 +249,9 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     write = sinks.sinks[0].write if len(sinks.sinks) == 1 else sinks.write
     realtime, delayed, period = cfg.realtime, bool(cfg.delay_periods), cfg.control_period_s
     clock = time.perf_counter
+    # plant steps flown, on stderr when it is a terminal (harness.progress)
+    shown = bar(n_steps, f"{man.name} with {cfg.controller}", unit="step") if progress else None
     try:
-        state = plant.reset(trim, cfg.wind, cfg.seed, tuple(cfg.moment_disturbance_lbsft))
         sinks.event(0.0, "run_start", f"{man.name} with {cfg.controller} on {cfg.plant}, "
                     f"trim Vt {vt:g} ft/s, h {alt:g} ft, seed {cfg.seed}")
         write(PLANT, 0.0, plant_record(state, u_hold, lim))
@@ -278,8 +295,8 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
                 lag = (wall0 + (i + 1) * dt) - time.perf_counter()
                 if lag > 0:
                     time.sleep(lag)
-            if progress and i % 500 == 0:
-                print(f"\r  t = {t:6.2f} / {duration:g} s", end="", flush=True)
+            if shown is not None and i % 100 == 99:
+                shown.update(100)
         i = n_steps
     except KeyboardInterrupt:
         status, reason = "aborted", f"interrupted (Ctrl-C) at t = {i * dt:.3f} s"
@@ -289,8 +306,8 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     except Exception as e:  # a controller or solver failing must still leave its log
         status, reason = "aborted", f"{type(e).__name__} at t = {i * dt:.3f} s: {e}"
     finally:
-        if progress:
-            print()
+        if shown is not None:
+            shown.close()
         t_end = i * dt
         if status != "ok":
             sinks.event(t_end, "run_aborted", reason)

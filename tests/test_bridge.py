@@ -16,22 +16,6 @@ from harness.metrics import run_metrics
 from tests import stub_controllers
 
 
-@pytest.fixture
-def stub(monkeypatch):
-    """Register a scripted controller under the name 'stub-<action>'."""
-
-    def register(action: str, at_s: float) -> str:
-        name = f"stub-{action}"
-        entry = registry.Entry("controller", name, "test", f"tests.stub_controllers:{name}",
-                               tracks={registry.ANY: ()})
-        monkeypatch.setitem(registry.ENTRIES, ("controller", name), entry)
-        monkeypatch.setattr(stub_controllers, name, stub_controllers.make(action, at_s),
-                            raising=False)
-        return name
-
-    return register
-
-
 def _cfg(tmp_path, name="run", **kw) -> RunConfig:
     kw.setdefault("controller", "hold")
     kw.setdefault("duration_s", 1.0)
@@ -130,8 +114,9 @@ def test_the_log_holds_the_maneuver_as_flown(tmp_path, capsys):
     man = tmp_path / "climb-check.toml"
     man.write_text(maneuvers.SHIPPED_DIR.joinpath("pullup.toml").read_text())
     out = tmp_path / "run.mcap"
+    # exit 4: hold never settles on the target, so settling_time_max_s fails
     assert main(["run", str(man), "--controller", "hold", "--duration", "1",
-                 "--target-deg", "20", "--out", str(out)]) == 0
+                 "--target-deg", "20", "--out", str(out)]) == 4
     man.write_text(man.read_text().replace("alpha_max_deg = 45.0", "alpha_max_deg = 1.0"))
     log = read_run(out)
     flown = log.metadata["maneuver"]
@@ -140,6 +125,7 @@ def test_the_log_holds_the_maneuver_as_flown(tmp_path, capsys):
                                             "values": [alpha0, 20 * DEG, alpha0]}
     assert flown["criteria"] == {"alpha_max_deg": 45.0, "settling_time_max_s": 3.0}
     capsys.readouterr()
-    assert main(["metrics", str(out), "--json"]) == 0
+    assert main(["metrics", str(out), "--json"]) == 4
     c = json.loads(capsys.readouterr().out)["criteria"]
     assert c["alpha_max_deg"]["limit"] == 45.0 and c["alpha_max_deg"]["passed"]
+    assert not c["settling_time_max_s"]["passed"]
