@@ -65,7 +65,8 @@ def test_every_entry_loads_and_names_agree_with_the_code():
 def test_list_shows_what_flies_what(capsys):
     assert main(["list", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
-    assert data["maneuvers"]["herbst"]["flown_by"] == [["lqr", "jsbsim"], ["nmpc", "jsbsim"]]
+    assert data["maneuvers"]["herbst"]["flown_by"] == [["lqr", "jsbsim"], ["nmpc", "jsbsim"],
+                                                       ["smpc", "jsbsim"]]
     assert ["blocking", "pitch"] in data["maneuvers"]["pitch-step"]["flown_by"]
     assert ["lmpc-fd", "linear"] in data["maneuvers"]["pullup"]["flown_by"]
     assert data["controllers"]["lqr"]["tracks"] == {"jsbsim": ["alpha", "beta", "phi", "vt"]}
@@ -75,4 +76,4 @@ def test_list_shows_what_flies_what(capsys):
         "target": "aircraft.sensors:Sensors", "estimator": "ukf", "estimator_available": True}
     assert main(["list"]) == 0
     text = capsys.readouterr().out
-    assert "steers alpha, phi; flown by: lqr on jsbsim; nmpc on jsbsim" in text
+    assert "steers alpha, phi; flown by: lqr on jsbsim; nmpc on jsbsim; smpc on jsbsim" in text
