@@ -68,7 +68,7 @@ from aircraft.plant import (
     TrimError,
     Wind,
 )
-from aircraft.states import DEG, N_U, U_MAX, U_MIN, S, U
+from aircraft.states import DEG, N_U, N_X, U_MAX, U_MIN, S, U
 
 #: Envelope checked every step. The aero tables span alpha -10..45 deg and beta -30..30 deg;
 #: JSBSim holds a table's end value beyond it, so a little past the end is still physical
@@ -328,12 +328,16 @@ class JSBSimPlant:
             self._hi_nodes[i].set_double_value(hi[i])
 
     def reset(self, trim: Trim, wind: Wind, seed: int,
-              moment_lbsft: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> PlantState:
+              moment_lbsft: tuple[float, float, float] = (0.0, 0.0, 0.0),
+              x_offset: np.ndarray | None = None) -> PlantState:
         """Start at t = 0 from ``trim`` (re-trimmed here), in ``wind``, randomness seeded.
 
         ``moment_lbsft``: a constant body-axis moment (roll, pitch, yaw; lbf ft) the plant
         applies from t = 0 on top of its own (:data:`aircraft.f16_viper.DISTURBANCE_MOMENTS`),
         an unmodelled disturbance for offset-free control; the trim is flown without it.
+        ``x_offset``: (N_X,) added to the trim state at t = 0 (Vt, alpha, beta, phi, theta, p, q,
+        r; the rest must be 0): a start away from equilibrium (the Lyapunov check, 5.8); calm
+        air only.
 
         JSBSim is re-trimmed at the trim's (vt, h) in the steady wind (trim is a few ms), so the
         start is an equilibrium relative to the air mass; a ``trim`` that JSBSim's does not
@@ -367,6 +371,8 @@ class JSBSimPlant:
         w0 = wind.ned_at(0.0)
         if any(w0):
             self._enter_wind(w0)
+        if x_offset is not None and np.any(x_offset):
+            self._perturb(np.asarray(x_offset, float), wind)
         # JSBSim's random engine (turbulence) is seeded through this property; turbulence
         # starts only now, after the trim.
         fdm["simulation/randomseed"] = int(seed)
@@ -388,6 +394,33 @@ class JSBSimPlant:
         self._psi_prev = 0.0
         self._u_last, self._lim_last = [], []  # trim wrote the properties directly
         return self._read()
+
+    def _perturb(self, dx: np.ndarray, wind: Wind) -> None:
+        """Start from the trim plus ``dx`` (through JSBSim's initial conditions: attitude
+        first, then body velocities, as aircraft.linearize does, so alpha, beta and Vt come
+        out as asked)."""
+        if dx.shape != (N_X,) or not np.all(np.isfinite(dx)):
+            raise ValueError(f"initial offset {dx!r}; allowed: {N_X} finite numbers")
+        fixed = [S.PSI, S.H, S.PA]
+        if np.any(dx[fixed]):
+            raise ValueError("initial offset: psi, h and Pa cannot be offset; allowed: vt, "
+                             "alpha, beta, phi, theta, p, q, r")
+        if not wind.calm:
+            raise ValueError("an initial offset needs calm air (no wind, gust or turbulence)")
+        fdm = self.fdm
+        x = self.state() + dx
+        fdm["ic/h-sl-ft"] = x[S.H]
+        fdm["ic/phi-rad"] = x[S.PHI]
+        fdm["ic/theta-rad"] = x[S.THETA]
+        fdm["ic/psi-true-rad"] = fdm["attitude/psi-rad"]
+        ca_, cb = math.cos(x[S.ALPHA]), math.cos(x[S.BETA])
+        fdm["ic/u-fps"] = x[S.VT] * ca_ * cb
+        fdm["ic/v-fps"] = x[S.VT] * math.sin(x[S.BETA])
+        fdm["ic/w-fps"] = x[S.VT] * math.sin(x[S.ALPHA]) * cb
+        fdm["ic/p-rad_sec"] = x[S.P]
+        fdm["ic/q-rad_sec"] = x[S.Q]
+        fdm["ic/r-rad_sec"] = x[S.R]
+        fdm.run_ic()
 
     def _enter_wind(self, wind_ned_fps: np.ndarray) -> None:
         """Put the trimmed aircraft into a steady wind, keeping its motion relative to the air.

@@ -129,7 +129,11 @@ class LinearPlant:
                     info={"thrust_lb": self.thrust0_lb})
 
     def reset(self, trim: Trim, wind: Wind, seed: int,
-              moment_lbsft: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> PlantState:
+              moment_lbsft: tuple[float, float, float] = (0.0, 0.0, 0.0),
+              x_offset: np.ndarray | None = None) -> PlantState:
+        if x_offset is not None and np.any(x_offset):
+            raise ValueError("the linear plant starts only from its trim; allowed: an "
+                             "initial offset on the jsbsim plant")
         if any(moment_lbsft):
             raise ValueError("the linear plant takes no moment disturbance; allowed: "
                              "the jsbsim plant")

@@ -43,7 +43,11 @@ class PitchPlant:
         return Trim(vt_fps, h_ft, x, np.zeros(N_U), {"model": 4.7})
 
     def reset(self, trim: Trim, wind: Wind, seed: int,
-              moment_lbsft: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> PlantState:
+              moment_lbsft: tuple[float, float, float] = (0.0, 0.0, 0.0),
+              x_offset: np.ndarray | None = None) -> PlantState:
+        if x_offset is not None and np.any(x_offset):
+            raise ValueError("the pitch model (4.7) starts only from its trim; allowed: an "
+                             "initial offset on the jsbsim plant")
         if any(moment_lbsft):
             raise ValueError("the pitch model (4.7) takes no moment disturbance; allowed: "
                              "the jsbsim plant")

@@ -29,7 +29,7 @@ from typing import Protocol
 import numpy as np
 
 from aircraft.plant import PlantDiverged, PlantState, SurfaceLimits, Wind
-from aircraft.states import DEG, N_U
+from aircraft.states import DEG, N_U, STATE_NAMES
 from controllers.base import ControlInput, ControllerContext, Diagnostics
 from controllers.reference import Maneuver, ReferenceSchedule
 from harness import faults, maneuvers, registry
@@ -68,6 +68,10 @@ class RunConfig:
     #: a constant body-axis moment (roll, pitch, yaw; lbf ft) the plant adds from t = 0, which
     #: no controller models (offset-free tests); plants that cannot apply it refuse it
     moment_disturbance_lbsft: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: a start away from the trim: state name with its unit -> offset, e.g. {"alpha_deg": 2,
+    #: "q_dps": 5, "vt_fps": -20} (the Lyapunov check of section 5.8); plants that cannot
+    #: start elsewhere refuse it
+    initial_offset: dict = field(default_factory=dict)
     controller_options: dict = field(default_factory=dict)
     estimator_options: dict = field(default_factory=dict)
     out: Path | None = None  # None: logs/<maneuver>-<controller>-<time>.mcap
@@ -82,6 +86,26 @@ class RunResult:
     control_steps: int
     deadline_misses: int
     wall_s: float
+
+
+#: The unit suffixes an initial offset's keys may carry, and the factor to internal units.
+_OFFSET_UNITS = {"deg": DEG, "dps": DEG, "fps": 1.0}
+
+
+def initial_offset(spec: dict) -> np.ndarray | None:
+    """{"alpha_deg": 2, ...} as a state offset in internal units (None when empty)."""
+    if not spec:
+        return None
+    dx = np.zeros(len(STATE_NAMES))
+    for key, v in spec.items():
+        name, _, unit = str(key).rpartition("_")
+        if name not in STATE_NAMES or unit not in _OFFSET_UNITS:
+            raise ValueError(f"initial offset key {key!r}; allowed: a state name with its unit, "
+                             "e.g. alpha_deg, q_dps, vt_fps")
+        if not isinstance(v, int | float) or not math.isfinite(v):
+            raise ValueError(f"initial offset {key} = {v!r}; allowed: a finite number")
+        dx[STATE_NAMES.index(name)] = float(v) * _OFFSET_UNITS[unit]
+    return dx
 
 
 def steps_per_period(plant_rate_hz: float, control_period_s: float) -> int:
@@ -216,11 +240,13 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     controller = registry.build("controller", cfg.controller, ctx)
     estimator = registry.build("estimator", est, replace(ctx, options=dict(cfg.estimator_options)))
 
+    x_offset = initial_offset(cfg.initial_offset)
     # a plant refuses what it cannot apply (a moment disturbance on a linear model), or cannot
     # even start from (a wind of 1e30 ft/s), here, before the log exists: that is a
     # configuration error, not an aborted run
     try:
-        state = plant.reset(trim, cfg.wind, cfg.seed, tuple(cfg.moment_disturbance_lbsft))
+        state = plant.reset(trim, cfg.wind, cfg.seed, tuple(cfg.moment_disturbance_lbsft),
+                            x_offset)
     except PlantDiverged as e:
         w = cfg.wind
         given = [f"{name} {list(v)}" for name, v in (

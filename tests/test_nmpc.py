@@ -156,3 +156,15 @@ def test_hpipm_and_daqp_solve_the_same_unblocked_qp():
     assert np.allclose(a.u, b.u, atol=1e-5)
     assert a.cost == pytest.approx(b.cost, rel=1e-5)
     assert xs.shape[1] == N_G + 3
+
+
+def test_lyapunov_check_the_optimal_cost_decreases_from_random_starts(tmp_path):
+    """Section 5.8: from random starts around trim the NMPC's optimal cost falls (5.53) in
+    nearly every step and ends far below where it began (measured: 100 % of steps)."""
+    from harness.studies.nmpc import lyapunov
+
+    s = lyapunov(tmp_path, runs=2, seed=3, options=TABLES, plots=True)
+    assert s["flown"] == 2
+    assert s["decrease_share_above_floor_mean"] > 0.95
+    assert s["converged"] == 2
+    assert (tmp_path / "lyapunov.png").stat().st_size > 10_000
