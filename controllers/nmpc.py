@@ -313,6 +313,7 @@ class Nmpc:
         self.u_plan: np.ndarray | None = None  # (L, N, N_U) inputs
         self.target: tgt.Target | None = None
         self._pos = None
+        self._lim_prev: SurfaceLimits | None = None
         if self.detector is not None:
             self.detector.reset()
 
@@ -327,6 +328,7 @@ class Nmpc:
             limits, ev, ex = self.detector.update(inp, limits)
             events += ev
             extra.update(ex)
+        limits = self._lead_moving_limits(limits)
         xi0 = self._initial_state(inp)
         d = self._disturbance(inp)
         ref = inp.ref
@@ -411,6 +413,29 @@ class Nmpc:
                               events=events, extra=extra)
 
     # ------------------------------------------------------------------ pieces
+    def _lead_moving_limits(self, limits: SurfaceLimits) -> SurfaceLimits:
+        """A limit that moves (a stall load) is followed by the surface one lag behind its
+        command: a command on a lower limit rising at ``v`` leaves the surface ``v / lag``
+        below it. Keep the commands that far inside a moving limit (its rate from the last
+        step), so the surface stays inside the limit in force."""
+        prev, self._lim_prev = self._lim_prev, limits
+        if prev is None:
+            return limits
+        idx = list(actuators.SURFACES)
+        rate_lo = (limits.lower[idx] - prev.lower[idx]) / self.period_s
+        rate_hi = (limits.upper[idx] - prev.upper[idx]) / self.period_s
+        if not (np.any(rate_lo > 0) or np.any(rate_hi < 0)):
+            return limits
+        out = limits.copy()
+        lead_lo = np.maximum(rate_lo, 0.0) / actuators.LAG_RAD_S
+        lead_hi = np.minimum(rate_hi, 0.0) / actuators.LAG_RAD_S
+        lo = out.lower[idx] + lead_lo
+        hi = out.upper[idx] + lead_hi
+        mid = 0.5 * (limits.lower[idx] + limits.upper[idx])
+        out.lower[idx] = np.minimum(lo, np.maximum(mid, limits.lower[idx]))
+        out.upper[idx] = np.maximum(hi, np.minimum(mid, limits.upper[idx]))
+        return out
+
     def _initial_state(self, inp: ControlInput) -> np.ndarray:
         """xi_0: the estimate in gravity form and the surfaces, sensed or modelled."""
         cmd = np.asarray(inp.u_prev)[list(actuators.SURFACES)]
