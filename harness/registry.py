@@ -113,6 +113,8 @@ ENTRIES: dict[tuple[str, str], Entry] = {(e.kind, e.name): e for e in (
           "fault detection (viper lmpc)", "harness.studies.lmpc:add_subcommand"),
     Entry("study", "nmpc", "chapter 5 on JSBSim: the NMPC's flights beside the dissertation's, "
           "the Lyapunov check of 5.8 (viper nmpc)", "harness.studies.nmpc:add_subcommand"),
+    Entry("study", "compare", "Table 7.1 on JSBSim: every controller, maneuver and fault "
+          "(viper compare)", "harness.studies.compare:add_subcommand"),
     Entry("study", "blocking", "chapter 4: move blocking beside section 4.4, e_th sweeps, MIMO "
           "(viper blocking)", "harness.studies.blocking:add_subcommand"),
 )}
