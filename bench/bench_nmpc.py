@@ -64,10 +64,12 @@ CONTENDERS = {
 SLOW = ("ipopt-nn", "ipopt-tables")
 
 
-def record(out: Path) -> tuple[list[ControlInput], list[Measurement], dict]:
-    """Fly the recorded pull-up; return its control inputs, measurements and the trim."""
-    cfg = RunConfig(maneuver="pullup", controller="nmpc", sensors="full", estimator="ukf",
-                    target_deg=40.0, out=out)
+def record(out: Path, maneuver: str = "pullup", controller: str = "nmpc"
+           ) -> tuple[list[ControlInput], list[Measurement], dict]:
+    """Fly the recorded run (the 40 deg pull-up by default); return its control inputs,
+    measurements and the trim."""
+    cfg = RunConfig(maneuver=maneuver, controller=controller, sensors="full", estimator="ukf",
+                    target_deg=40.0 if maneuver == "pullup" else None, out=out)
     res = run(cfg)
     if res.status != "ok":
         raise SystemExit(f"the recording run aborted: {res.reason}")
