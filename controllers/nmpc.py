@@ -17,10 +17,9 @@ Every control step:
 Cost (all residuals linear, so the Gauss-Newton Hessian is exact): per node, Bryson-weighted
 deviations of alpha, beta, bank, p, q, r (and Vt, lightly) from the target, of the surface
 commands from the target's, and of each surface's rate ``cmd - pos`` (what its actuator must
-move: a move penalty that is local to the stage). Bank enters as the gravity direction's
-``(g_y, g_z)`` against ``cos(theta) (sin(phi_ref), cos(phi_ref))``: right way up, and fading
-in the vertical where bank is undefined. The last node's weights are ``terminal`` times the
-stage ones.
+move: a move penalty that is local to the stage). Bank enters as ``g_y cos(phi_ref) - g_z
+sin(phi_ref)`` (= ``cos(theta) sin(phi - phi_ref)``), blind to pitch and fading in the vertical
+where bank is undefined. The last node's weights are ``terminal`` times the stage ones.
 
 The reference is held over the horizon (the dissertation's ``R_ref``; no preview), so rise
 times compare with the time-optimal bound's.
@@ -282,14 +281,13 @@ class Nmpc:
 
     # ------------------------------------------------------------------ set-up
     #: The residual rows: states (on xi), then inputs and rates (on u and xi).
-    STATE_ROWS = (G.ALPHA, G.BETA, G.GY, G.GZ, G.P, G.Q, G.R, G.VT)
+    STATE_ROWS = (G.ALPHA, G.BETA, G.GY, G.P, G.Q, G.R, G.VT)  # g_y's row: bank (set per step)
 
     def _weights(self) -> None:
         o = self.o
-        # rows: alpha, beta, g_y, g_z (bank), p, q, r, vt; three surface commands, throttle;
-        # three rates (cmd - pos)
-        bank = 1 / (o.phi_deg * DEG)  # g_y, g_z move cos(theta) per radian of bank
-        w = [1 / (o.alpha_deg * DEG), 1 / (o.beta_deg * DEG), bank, bank,
+        # rows: alpha, beta, bank, p, q, r, vt; three surface commands, throttle; three rates
+        # (cmd - pos)
+        w = [1 / (o.alpha_deg * DEG), 1 / (o.beta_deg * DEG), 1 / (o.phi_deg * DEG),
              1 / (o.p_dps * DEG), 1 / (o.q_dps * DEG), 1 / (o.r_dps * DEG), 1 / o.vt_fps]
         w += [1 / (o.surface_deg * DEG)] * 3 + [1 / o.throttle]
         w += [1 / (o.rate_dps * DEG / actuators.LAG_RAD_S[i]) for i in range(actuators.N_ACT)]
@@ -478,15 +476,14 @@ class Nmpc:
 
     def _cost(self, tg: tgt.Target, phi_r: float) -> tuple[np.ndarray, np.ndarray]:
         """Residual weights per node and goals: the target, held over the horizon. Bank is
-        the gravity direction's (g_y, g_z) at the target's pitch and the reference bank: zero
-        cost wings level, the most inverted (a single residual cos(theta) sin(phi - phi_ref)
-        would be as happy upside down), and nothing to say in the vertical, where cos(theta)
-        and bank's meaning vanish."""
+        ``g_y cos(phi_ref) - g_z sin(phi_ref)`` (= ``cos(theta) sin(phi - phi_ref)``): linear in
+        the state, blind to pitch (a pull-up changes g_z, not this), fading in the vertical
+        where bank loses its meaning. (It is as happy upside down; the maneuvers here never
+        ask for more than a 90 deg change of bank.)"""
         N = self.o.N
-        c_th = float(np.hypot(tg.z[G.GY], tg.z[G.GZ]))  # cos(theta) of the target
-        goal = np.r_[tg.z[G.ALPHA], tg.z[G.BETA], c_th * np.sin(phi_r), c_th * np.cos(phi_r),
-                     tg.z[G.P], tg.z[G.Q], tg.z[G.R], self.vt_ref, tg.pos, tg.throttle,
-                     0.0, 0.0, 0.0]
+        self._M[2, G.GY], self._M[2, G.GZ] = np.cos(phi_r), -np.sin(phi_r)
+        goal = np.r_[tg.z[G.ALPHA], tg.z[G.BETA], 0.0, tg.z[G.P], tg.z[G.Q], tg.z[G.R],
+                     self.vt_ref, tg.pos, tg.throttle, 0.0, 0.0, 0.0]
         return self._W, np.broadcast_to(goal, (N + 1, goal.size))
 
 

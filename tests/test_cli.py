@@ -35,9 +35,10 @@ def pullup(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def herbst(tmp_path_factory):
-    """The Herbst reversal with the LQR: its roll-out overshoots the final-|phi| criterion."""
+    """The Herbst reversal with the LQR and the aileron stuck from 3 s: without roll control it
+    cannot roll out (final |phi| far beyond the 10 deg criterion)."""
     out = tmp_path_factory.mktemp("cli") / "herbst.mcap"
-    code, text = _run(["run", "herbst", "--out", str(out)])
+    code, text = _run(["run", "herbst", "--out", str(out), "--fault", "aileron-stuck"])
     return out, code, text
 
 
@@ -97,15 +98,14 @@ def test_a_failed_criterion_exits_4_in_run_and_metrics(herbst, capsys):
     out, code, text = herbst
     assert code == EXIT_CRITERIA
     assert re.search(r"final_phi_abs_max_deg\s+\d+\.\d\d deg <= 10: FAILED", text)
-    assert text.rstrip().splitlines()[-1].startswith(
-        "verdict: completed; criteria FAILED: final_phi_abs_max_deg (4 of 5 passed)")
+    assert re.match(r"verdict: completed; criteria FAILED: .*final_phi_abs_max_deg.* \(\d of 5 "
+                    r"passed\)", text.rstrip().splitlines()[-1])
     assert main(["metrics", str(out), "--json"]) == EXIT_CRITERIA
     c = json.loads(capsys.readouterr().out)["criteria"]
     assert set(c) == {"heading_change_min_deg", "beta_abs_max_deg", "final_alpha_error_max_deg",
                       "final_phi_abs_max_deg", "alpha_max_deg"}
-    # the LQR baseline reverses the heading with little sideslip, but its roll-out overshoots
-    assert c["heading_change_min_deg"]["value"] > 150 and c["heading_change_min_deg"]["passed"]
-    assert c["beta_abs_max_deg"]["value"] < 5 and c["alpha_max_deg"]["passed"]
+    # the LQR turns most of the way round, within the tables, but cannot roll out on rudder
+    assert c["heading_change_min_deg"]["value"] > 150 and c["alpha_max_deg"]["passed"]
     assert c["final_phi_abs_max_deg"]["value"] > 10 and not c["final_phi_abs_max_deg"]["passed"]
 
 
@@ -176,7 +176,7 @@ def test_metrics_of_several_runs_is_one_table_a_column_each(pullup, herbst, tmp_
     header = lines[0]
     assert header.split("  ")[-1].strip().endswith("[RECOVERED]")
     # labelled by controller and seed (they differ), then by log where that is not enough
-    assert "lqr, seed 1 (pullup)" in header and "lqr, seed 0 (herbst)" in header
+    assert "lqr, seed 1 (pullup)" in header and "(herbst)" in header
     (log_row,) = [ln for ln in lines if ln.startswith("log ")]
     assert all(p in log_row for p in logs)
     (outcome,) = [ln for ln in lines if ln.startswith("outcome")]

@@ -29,7 +29,7 @@ def test_pullup_reference_steps_at_1_and_6_s():
 
 def test_herbst_reference_is_linear_between_breakpoints():
     ref = ReferenceSchedule(maneuvers.load("herbst"), np.zeros(N_X))
-    assert ref.value("phi", 2.5) == pytest.approx(40 * DEG)
+    assert ref.value("phi", 1.5) == pytest.approx(40 * DEG)  # 0 at 1 s to 80 deg at 2 s
     assert ref.value("beta", 7.0) == 0.0
 
 
