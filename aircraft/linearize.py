@@ -12,7 +12,16 @@ without advancing time. The derivatives are then read from JSBSim's own outputs 
 * Euler angle rates from p, q, r (equations 1.4-1.6), h_dot = -``velocities/v-down-fps``.
 
 This is cleaner than differencing a short time step: no integration error, no actuator or
-engine transient, and the derivative is exactly the one JSBSim integrates. Central differences
+engine transient, and the derivative is exactly the one JSBSim integrates.
+
+Every evaluation starts from the same JSBSim state, so ``f(x, u)`` is a function of ``(x, u)``
+alone, to the bit: JSBSim's initial-condition object keeps the previous evaluation's velocity,
+attitude and implied wind and re-derives each newly set value from them, carrying round-off
+from one evaluation to the next (about 1e-14 in ``f``, 1e-11 in an LQR gain, so a second design
+in one process, and the runs flown with it, differed from the first). Before each pass the
+model loads an empty ``<planet>``, which changes no constant but makes JSBSim re-initialise
+the initial-condition object and every model (``FGFDMExec::LoadPlanet``); ~10 us of the
+~120 us an evaluation costs. Central differences
 of ``f`` give the continuous ``A = df/dx`` and ``B = df/du`` in the project ordering
 (:mod:`aircraft.states`).
 
@@ -33,12 +42,14 @@ linear stand-in of that order, slightly conservative.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from aircraft.f16_viper import ACTUATORS, THROTTLE_CMD, make_fdm
+from aircraft.f16_viper import ACTUATORS, THROTTLE_CMD, aircraft_dir, make_fdm
 from aircraft.states import DEG, N_U, N_X, S, U
 
 ENGINE_TAU_S = 0.5
@@ -81,9 +92,9 @@ class JSBSimModel:
 
     def __init__(self) -> None:
         self.fdm = make_fdm(0.01)
+        self._planet = str(_reset_planet())
+        self._reset()
         fdm = self.fdm
-        fdm["gear/gear-cmd-norm"] = 0.0
-        fdm["gear/gear-pos-norm"] = 0.0
         pm = fdm.get_property_manager()
         self._get = {p: pm.get_node(p, False).get_double_value for p in (
             "accelerations/udot-ft_sec2", "accelerations/vdot-ft_sec2",
@@ -98,6 +109,15 @@ class JSBSimModel:
         idle, mx = _engine_n2_range()
         self._n2_idle, self._n2_span = idle, mx - idle
 
+    def _reset(self):  # -> jsbsim.FGFDMExec
+        """The FDM re-initialised (module docstring: why), gear up; returns it."""
+        fdm = self.fdm
+        if not fdm.load_planet(self._planet, False):
+            raise RuntimeError(f"JSBSim could not load {self._planet}")
+        fdm["gear/gear-cmd-norm"] = 0.0
+        fdm["gear/gear-pos-norm"] = 0.0
+        return fdm
+
     def pa_steady(self, throttle: float) -> float:
         """Pa (%) the engine settles at for a throttle 0..1 (N2 = idle + pos * span)."""
         pos = 2.0 * throttle
@@ -111,7 +131,7 @@ class JSBSimModel:
         The thrust is the steady thrust of ``u[throttle]``; ``x[Pa]`` only enters Pa_dot
         (see the module docstring for how :func:`linearize` folds the two together).
         """
-        fdm = self.fdm
+        fdm = self._reset()
         vt, alpha, beta = x[S.VT], x[S.ALPHA], x[S.BETA]
         fdm["ic/h-sl-ft"] = x[S.H]
         fdm["ic/phi-rad"] = x[S.PHI]
@@ -229,6 +249,20 @@ class JSBSimModel:
         return x, u
 
 
+#: An empty planet: JSBSim keeps every constant of the one loaded, and re-initialises.
+_RESET_PLANET_XML = '<?xml version="1.0"?>\n<planet name="Earth"/>\n'
+
+
+def _reset_planet() -> Path:
+    """The empty planet file, beside the generated aircraft (written once, atomically)."""
+    path = aircraft_dir() / "viper-reset-planet.xml"
+    if not path.exists() or path.read_text() != _RESET_PLANET_XML:
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(_RESET_PLANET_XML)
+        os.replace(tmp, path)
+    return path
+
+
 _MODEL: JSBSimModel | None = None
 
 
@@ -289,9 +323,9 @@ def pullup_grid(trim_x: np.ndarray, trim_u: np.ndarray, alphas_deg=PULLUP_ALPHAS
     a design has it already). Alphas beyond the elevator's authority are skipped: the row ends
     before them.
 
-    Found lazily, in this order: JSBSim's ``f`` carries state from one evaluation to the next
-    at the 1e-15 level, so a design that interleaves its linearisations with the search keeps
-    its numbers (and its runs' logs) to the bit only if the order stays.
+    Found lazily, in this order. Each evaluation of JSBSim's ``f`` is independent of those
+    before it (module docstring), so neither the order nor an earlier design in the process
+    changes a number.
     """
     m = model()
 

@@ -172,19 +172,30 @@ def maneuver_meta(man: Maneuver, schedule: ReferenceSchedule, vt_fps: float,
             "references": schedule.breakpoints(), "criteria": dict(man.criteria)}
 
 
-def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False) -> RunResult:
-    """Fly one run; always returns with the log finalised (see the module docstring).
+@dataclass(frozen=True)
+class Checked:
+    """What :func:`check_config` found: the maneuver as it will be flown (retargeted), the
+    estimator the run gets, the resolved numbers, the fault schedule (fresh: it has state)."""
 
-    Configuration errors (unknown names, bad numbers, a combination that cannot fly: see
-    :func:`harness.registry.check`, a failed trim) raise ``ValueError`` or ``TrimError``
-    before anything is written. Once the log is open nothing escapes but
-    ``KeyboardInterrupt``, re-raised after the log is closed.
+    maneuver: Maneuver
+    estimator: str
+    steps_per_control: int
+    duration_s: float
+    vt_fps: float
+    alt_ft: float
+    fault: faults.FaultSchedule | None
+
+
+def check_config(cfg: RunConfig) -> Checked:
+    """Everything :func:`run` checks before it builds anything (no plant, no trim): every name
+    is registered, the numbers are allowed, the maneuver and fault files load, the retarget is
+    within the plant's tables, and the maneuver, controller, plant, sensors and estimator fit
+    (:func:`harness.registry.check`). Raises ``ValueError`` naming the bad value.
     """
     for kind, name in (("plant", cfg.plant), ("controller", cfg.controller),
                        ("sensors", cfg.sensors), ("estimator", cfg.estimator)):
         if name is not None:
             registry.get(kind, name)  # an unknown name fails here, first
-    dt = 1.0 / cfg.plant_rate_hz
     k = steps_per_period(cfg.plant_rate_hz, cfg.control_period_s)
     if cfg.delay_periods not in (0, 1):
         raise ValueError(f"delay_periods = {cfg.delay_periods}; allowed: 0 or 1")
@@ -204,6 +215,21 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     vt = man.vt_fps if cfg.vt_fps is None else cfg.vt_fps
     alt = man.alt_ft if cfg.alt_ft is None else cfg.alt_ft
     fault = faults.load(cfg.fault) if cfg.fault else None
+    return Checked(man, est, k, duration, vt, alt, fault)
+
+
+def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False) -> RunResult:
+    """Fly one run; always returns with the log finalised (see the module docstring).
+
+    Configuration errors (unknown names, bad numbers, a combination that cannot fly: see
+    :func:`check_config`, a failed trim) raise ``ValueError`` or ``TrimError`` before anything
+    is written. Once the log is open nothing escapes but ``KeyboardInterrupt``, re-raised after
+    the log is closed.
+    """
+    checked = check_config(cfg)
+    man, est, k = checked.maneuver, checked.estimator, checked.steps_per_control
+    duration, vt, alt, fault = checked.duration_s, checked.vt_fps, checked.alt_ft, checked.fault
+    dt = 1.0 / cfg.plant_rate_hz
     sensors = registry.build("sensors", cfg.sensors, seed=cfg.seed)
 
     plant = registry.build("plant", cfg.plant, dt_s=dt)
