@@ -11,8 +11,8 @@ def shipped(folder: Path) -> list[str]:
     return sorted(p.stem for p in folder.glob("*.toml"))
 
 
-def read_toml(name_or_path: str, folder: Path, kind: str) -> tuple[dict, str]:
-    """The parsed table and its path: ``name_or_path`` is a shipped name or a ``.toml`` path.
+def find_toml(name_or_path: str, folder: Path, kind: str) -> Path:
+    """The file ``name_or_path`` names: a shipped one in ``folder`` by name, or a ``.toml`` path.
 
     Errors name the value and what is allowed; ``kind`` ("maneuver", "fault") words them.
     """
@@ -24,6 +24,13 @@ def read_toml(name_or_path: str, folder: Path, kind: str) -> tuple[dict, str]:
                              f"{', '.join(shipped(folder))} or a path to a .toml {kind} file")
     elif not path.exists():
         raise ValueError(f"{kind} file {str(path)!r} does not exist")
+    return path
+
+
+def read_toml(name_or_path: str, folder: Path, kind: str) -> tuple[dict, str]:
+    """The parsed table and its path: ``name_or_path`` is a shipped name or a ``.toml`` path
+    (:func:`find_toml`)."""
+    path = find_toml(name_or_path, folder, kind)
     try:
         return tomllib.loads(path.read_text()), str(path)
     except tomllib.TOMLDecodeError as e:

@@ -110,6 +110,9 @@ ENTRIES: dict[tuple[str, str], Entry] = {(e.kind, e.name): e for e in (
           "fault detection (viper lmpc)", "harness.studies.lmpc:add_subcommand"),
     Entry("study", "blocking", "chapter 4: move blocking beside section 4.4, e_th sweeps, MIMO "
           "(viper blocking)", "harness.studies.blocking:add_subcommand"),
+    Entry("study", "campaign", "many runs from a spec (grids, seeded draws) on a local pool or "
+          "Ray, resumable, with a report (viper campaign)",
+          "harness.campaign.command:add_subcommand"),
 )}
 
 

@@ -1,0 +1,529 @@
+"""Fly a campaign: in this process, on a local process pool, or as Ray tasks.
+
+The one entry point is :func:`run_campaign`::
+
+    from harness.campaign import run_campaign
+
+    res = run_campaign([{"maneuver": "pullup", "controller": "lqr", "duration_s": 1.0,
+                         "vt_fps": v} for v in (450.0, 500.0, 550.0)],
+                       backend="local", workers=2, out="logs/my-sweep")
+    res.rows[0]["alpha.rise_time_s"], res.log(0)   # in the order given
+
+It takes a :class:`harness.campaign.spec.Spec` or a list of runs, each a
+:class:`harness.bridge.RunConfig` or its fields as a dict (``wind`` as a table of
+:class:`aircraft.plant.Wind`'s fields; ``fault`` a name, a path, or a fault file's table; and
+``"repeat": k`` to fly one configuration more than once, for compute statistics).
+
+What it promises:
+
+- **Nothing flies that cannot**: every run is checked first (:func:`harness.bridge.check_config`:
+  names, numbers, files, what fits); one that cannot fly stops the campaign before any flies,
+  with one line naming the run and the bad value.
+- **Resumable**: a run's identity is a hash of its resolved configuration
+  (:mod:`harness.campaign.identity`); its log goes to ``<out>/runs/<id>.mcap`` and its row to
+  ``<out>/results/<id>.parquet`` (:mod:`harness.campaign.results`) the moment it finishes, so
+  a SIGKILL of the driver loses no finished run, and a rerun skips every finished id.
+- **Honest about failure**: a run that raises (a failed trim, say), or whose worker dies, is
+  tried once more, then recorded "failed" with its reason; a run the bridge aborts (plant
+  diverged, solver exception) is a result ("aborted", its log says why), not a failure. The
+  result counts what was flown, skipped and failed.
+- **Same run, same log**: one JSBSim per worker process (``spawn``: a new interpreter, nothing
+  inherited), and nothing in a process changes the next run's numbers, so a run's log is the
+  same bar its wall-clock fields on every backend (``tests/test_campaign.py`` checks).
+
+Backends: ``inline`` (this process, one run after another), ``local`` (the default: a pool of
+``workers`` processes, default one per CPU), ``ray`` (Ray tasks, one CPU each; ``address``
+joins a running cluster, else a local one starts for the campaign; on a cluster whose workers
+do not share ``out``'s filesystem the logs come back with the results).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import socket
+import tempfile
+import time
+import traceback
+import uuid
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from harness.bridge import RunConfig
+from harness.campaign import results
+from harness.campaign.identity import code_identity, config_data, config_from_data, run_id
+from harness.campaign.spec import Spec, fault_toml
+
+BACKENDS = ("inline", "local", "ray")
+#: A run is flown at most this often: once, and once more after it raised or its worker died.
+MAX_ATTEMPTS = 2
+_MARKER = ".campaign-token"  # in <out>: a worker that reads it shares the driver's disk
+
+
+# ------------------------------------------------------------------------------------ tasks
+@dataclass
+class Task:
+    """One run of the campaign, as the driver tracks it."""
+
+    index: int
+    run_id: str
+    config: dict[str, Any]  # RunConfig as data, ``out`` = its log path
+    params: dict[str, Any]  # the varied parameters, for the row
+    repeat: int = 0
+    attempts: int = 0
+    reasons: list[str] = field(default_factory=list)
+
+
+def _as_data(run: RunConfig | dict[str, Any]) -> dict[str, Any]:
+    if isinstance(run, RunConfig):
+        return {**config_data(run), "repeat": 0}
+    if not isinstance(run, dict):
+        raise ValueError(f"a campaign run must be a RunConfig or a dict of its fields; got "
+                         f"{type(run).__name__}")
+    return dict(run)
+
+
+def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and v and k != "fault":
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _varied(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """For a plain list of runs: the fields that differ between them, flattened."""
+    flat = [_flat({k: v for k, v in r.items() if k != "repeat"}) for r in runs]
+    keys: dict[str, None] = {}
+    for f in flat:
+        keys.update(dict.fromkeys(f))
+    differ = [k for k in keys if len({json.dumps(f.get(k), sort_keys=True) for f in flat}) > 1]
+    return [{k: f.get(k) for k in differ} for f in flat]
+
+
+#: The fields :func:`harness.bridge.check_config` looks at (runs alike in these are checked once).
+_CHECKED = ("maneuver", "controller", "plant", "sensors", "estimator", "plant_rate_hz",
+            "control_period_s", "delay_periods", "target_deg", "duration_s", "fault")
+
+
+def plan(what: Spec | Sequence[RunConfig | dict[str, Any]], out: Path
+         ) -> tuple[str, list[Task]]:
+    """The campaign's name and its tasks: fault tables written to ``<out>/faults/`` (named by
+    their content), identities computed, every run checked (:func:`harness.bridge.check_config`).
+    """
+    from harness.bridge import check_config
+
+    if isinstance(what, Spec):
+        name, datas, params = what.name, what.configs(), what.params()
+    else:
+        name = "campaign"
+        datas = [_as_data(r) for r in what]
+        params = _varied(datas)
+    code = code_identity()
+    tasks, checked = [], {}
+    for i, (d, p) in enumerate(zip(datas, params, strict=True)):
+        d = dict(d)
+        repeat = d.pop("repeat", 0)
+        if isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 0:
+            raise ValueError(f"run {i}: repeat = {repeat!r}; allowed: an integer >= 0")
+        if isinstance(d.get("fault"), dict):
+            d["fault"] = str(_write_fault(out, d["fault"]))
+        d.pop("out", None)
+        try:
+            cfg = config_from_data(d)
+            key = json.dumps({k: d.get(k) for k in _CHECKED}, sort_keys=True, default=str)
+            if key not in checked:
+                checked[key] = check_config(cfg)
+            rid = run_id(cfg, repeat, code)
+        except (ValueError, TypeError) as e:
+            what_ = ", ".join(f"{k}={v}" for k, v in p.items()) or "the base run"
+            raise ValueError(f"campaign {name}: run {i} ({what_}): {e}") from None
+        d["out"] = str(Path(out).resolve() / "runs" / f"{rid}.mcap")
+        tasks.append(Task(i, rid, d, {k: results.cell(v) for k, v in p.items()}, repeat))
+    return name, tasks
+
+
+def _write_fault(out: Path, table: dict[str, Any]) -> Path:
+    import hashlib
+
+    text = fault_toml(table)
+    folder = Path(out).resolve() / "faults"
+    folder.mkdir(parents=True, exist_ok=True)
+    digest = hashlib.sha256(text.encode()).hexdigest()[:12]
+    path = folder / f"{table.get('name', 'fault')}-{digest}.toml"
+    if not path.exists() or path.read_text() != text:
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    return path
+
+
+# ------------------------------------------------------------------------ one run, anywhere
+def fly(payload: dict[str, Any]) -> dict[str, Any]:
+    """Fly one run and measure it from its log; what every backend's worker calls.
+
+    Never raises (but KeyboardInterrupt): returns ``{"ok": True, "row": ..., "log": bytes or
+    None}`` or ``{"ok": False, "reason": ...}``. The log is written where the task says when
+    this process sees the driver's disk (the campaign's token file), else in a temporary
+    folder and returned as bytes for the driver to write.
+    """
+    tmp = None
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    try:
+        cfg = config_from_data(payload["config"])
+        marker, token = payload.get("marker") or (None, None)
+        shared = marker is None or _reads(marker) == token
+        if not shared:
+            tmp = Path(tempfile.mkdtemp(prefix="viper-campaign-"))
+            cfg = replace(cfg, out=tmp / Path(cfg.out).name)
+        Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
+        from harness.bridge import run
+        from harness.log import read_run
+
+        res = run(cfg)
+        row = results.measure(read_run(res.log_path), res.plant_steps, res.control_steps,
+                              res.wall_s)
+        log = None if shared else Path(res.log_path).read_bytes()
+        return {"ok": True, "row": row, "log": log, "worker": worker}
+    except Exception as e:  # a run that raises is the campaign's to retry, not ours
+        last = traceback.extract_tb(e.__traceback__)[-1:] if e.__traceback__ else []
+        where = f" ({Path(last[0].filename).name}:{last[0].lineno})" if last else ""
+        return {"ok": False, "reason": f"{type(e).__name__}: {e}{where}", "worker": worker}
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _reads(path: str) -> str | None:
+    try:
+        return Path(path).read_text()
+    except OSError:
+        return None
+
+
+# -------------------------------------------------------------------------------- backends
+class InlineBackend:
+    """This process, one run after another."""
+
+    name = "inline"
+
+    def __init__(self, workers: int | None = None, address: str | None = None) -> None:
+        self.capacity = 1
+        self._queue: deque[tuple[Task, dict]] = deque()
+
+    def submit(self, task: Task, payload: dict) -> None:
+        self._queue.append((task, payload))
+
+    def next(self) -> tuple[Task, dict]:
+        task, payload = self._queue.popleft()
+        return task, fly(payload)
+
+    def close(self) -> None:
+        self._queue.clear()
+
+
+def _die_with_parent() -> None:
+    """Linux: this process gets SIGKILL when the driver dies, so no run outlives it."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def _worker_main(conn) -> None:  # runs in a spawned process
+    _die_with_parent()
+    while True:
+        try:
+            payload = conn.recv()
+        except (EOFError, OSError):
+            return
+        if payload is None:
+            return
+        conn.send(fly(payload))
+
+
+@dataclass
+class _Worker:
+    process: Any
+    conn: Any
+    task: Task | None = None
+
+
+class LocalBackend:
+    """A pool of ``workers`` processes (``spawn``: fresh interpreters), one run each at a
+    time. A worker that dies is replaced; the driver learns which run it was flying."""
+
+    name = "local"
+
+    def __init__(self, workers: int | None = None, address: str | None = None) -> None:
+        import multiprocessing as mp
+
+        self._ctx = mp.get_context("spawn")
+        self.capacity = max(1, workers or os.cpu_count() or 1)
+        self._workers = [self._start() for _ in range(self.capacity)]
+        self._payloads: dict[int, dict] = {}
+
+    def _start(self) -> _Worker:
+        parent, child = self._ctx.Pipe()
+        p = self._ctx.Process(target=_worker_main, args=(child,), daemon=True,
+                              name="viper-campaign-worker")
+        p.start()
+        child.close()
+        return _Worker(p, parent)
+
+    def pids(self) -> list[int]:
+        return [w.process.pid for w in self._workers]
+
+    def submit(self, task: Task, payload: dict) -> None:
+        w = next(w for w in self._workers if w.task is None)
+        w.task = task
+        w.conn.send(payload)
+
+    def next(self) -> tuple[Task, dict]:
+        from multiprocessing.connection import wait
+
+        busy = [w for w in self._workers if w.task is not None]
+        by_handle: dict[Any, _Worker] = {}
+        for w in busy:
+            by_handle[w.conn] = w
+            by_handle[w.process.sentinel] = w
+        ready = wait(list(by_handle))
+        w = by_handle[ready[0]]
+        task = w.task
+        w.task = None
+        if w.conn in ready or w.conn.poll():
+            try:
+                return task, w.conn.recv()
+            except (EOFError, OSError):
+                pass
+        w.process.join(5)
+        code = w.process.exitcode
+        how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+        reason = f"worker {w.process.pid} died ({how})"
+        self._workers[self._workers.index(w)] = self._start()
+        return task, {"ok": False, "reason": reason, "died": True}
+
+    def close(self) -> None:
+        for w in self._workers:
+            with contextlib.suppress(OSError, ValueError):
+                w.conn.send(None)
+        deadline = time.monotonic() + 5.0
+        for w in self._workers:
+            w.process.join(max(0.0, deadline - time.monotonic()))
+            if w.process.is_alive():
+                w.process.kill()
+                w.process.join(1.0)
+            w.conn.close()
+
+
+class RayBackend:
+    """Ray tasks of one CPU each; ``address`` joins a cluster ("auto", "HOST:PORT"), else a
+    local one starts (``workers`` CPUs) and stops with the campaign."""
+
+    name = "ray"
+
+    def __init__(self, workers: int | None = None, address: str | None = None) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise ValueError("the ray backend needs Ray: pip install -e '.[ray]'") from None
+        self._ray = ray
+        self._owner = not ray.is_initialized()
+        if self._owner:
+            env = {"env_vars": {"OPENBLAS_NUM_THREADS": "1"}}
+            try:
+                if address:
+                    ray.init(address=address, runtime_env=env, log_to_driver=False)
+                else:
+                    ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False,
+                             runtime_env=env, log_to_driver=False)
+            except (ConnectionError, RuntimeError, ValueError) as e:
+                raise ValueError(f"cannot start or join Ray at {address or 'a local cluster'}: "
+                                 f"{str(e).splitlines()[0] if str(e) else type(e).__name__}"
+                                 ) from None
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        self.capacity = max(1, min(workers, cpus) if workers else cpus)
+        self._fly = ray.remote(num_cpus=1, max_retries=0)(fly)
+        self._refs: dict[Any, Task] = {}
+
+    def submit(self, task: Task, payload: dict) -> None:
+        self._refs[self._fly.remote(payload)] = task
+
+    def next(self) -> tuple[Task, dict]:
+        ready, _ = self._ray.wait(list(self._refs), num_returns=1)
+        task = self._refs.pop(ready[0])
+        try:
+            return task, self._ray.get(ready[0])
+        except self._ray.exceptions.RayError as e:  # the worker process died
+            first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+            return task, {"ok": False, "died": True,
+                          "reason": f"worker died ({type(e).__name__}: {first})"}
+
+    def close(self) -> None:
+        for ref in self._refs:
+            self._ray.cancel(ref, force=True)
+        self._refs.clear()
+        if self._owner:
+            self._ray.shutdown()
+
+
+def make_backend(name: str, workers: int | None, address: str | None):
+    if name not in BACKENDS:
+        raise ValueError(f"unknown backend {name!r}; allowed: {', '.join(BACKENDS)}")
+    if workers is not None and (isinstance(workers, bool) or workers < 1):
+        raise ValueError(f"workers = {workers}; allowed: an integer >= 1")
+    if address and name != "ray":
+        raise ValueError(f"an address ({address}) is for the ray backend; got {name!r}")
+    return {"inline": InlineBackend, "local": LocalBackend, "ray": RayBackend}[name](
+        workers, address)
+
+
+# ----------------------------------------------------------------------------------- driver
+@dataclass
+class CampaignResult:
+    """What a campaign flew: one row per run, in the order given (a skipped run's row is the
+    one on disk), and the counts."""
+
+    name: str
+    out: Path
+    rows: list[dict[str, Any]]
+    flown: int  # runs flown now to a result (ok or aborted)
+    skipped: int  # runs already finished before
+    failed: int  # runs that could not be flown (raised or lost their worker twice)
+    wall_s: float
+    backend: str
+    workers: int
+
+    @property
+    def passed(self) -> int:
+        return sum(bool(r.get("passed")) for r in self.rows)
+
+    def log(self, i: int) -> Path | None:
+        """The log of run ``i``, or None if it failed."""
+        rel = self.rows[i].get("log")
+        return None if not rel else self.out / rel
+
+    def summary(self) -> str:
+        finished = [r for r in self.rows if r.get("status") in results.DONE]
+        return (f"campaign {self.name}: {len(self.rows)} runs: {self.flown} flown, "
+                f"{self.skipped} skipped (done before), {self.failed} failed; "
+                f"{self.passed} of {len(finished)} finished passed every criterion; "
+                f"{self.wall_s:.1f} s on {self.backend} x {self.workers}; {self.out}")
+
+
+def _postfix(rows: dict[str, dict[str, Any]]) -> dict[str, int]:
+    vals = list(rows.values())
+    return {"passed": sum(bool(r.get("passed")) for r in vals),
+            "not passed": sum(r.get("status") in results.DONE and not r.get("passed")
+                              for r in vals),
+            "failed": sum(r.get("status") == "failed" for r in vals)}
+
+
+def run_campaign(what: Spec | Sequence[RunConfig | dict[str, Any]], backend: str = "local",
+                 workers: int | None = None, address: str | None = None,
+                 out: str | Path | None = None, progress: bool = True,
+                 name: str | None = None) -> CampaignResult:
+    """Fly every run of ``what`` not already finished under ``out`` (the module docstring).
+
+    ``out`` defaults to ``logs/campaigns/<name>``. ``progress``: a bar with the ETA and the
+    running counts (only on a terminal, :mod:`harness.progress`). Bad input (an unknown
+    backend, a run that cannot fly) raises ``ValueError`` before anything flies.
+    """
+    from harness import progress as bars
+
+    t0 = time.perf_counter()
+    spec_name = what.name if isinstance(what, Spec) else (name or "campaign")
+    out = Path(out) if out is not None else Path("logs/campaigns") / spec_name
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")
+    _, tasks = plan(what, out)
+    name = spec_name
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "runs").mkdir(exist_ok=True)
+    token = uuid.uuid4().hex
+    (out / _MARKER).write_text(token)
+    marker = [str((out / _MARKER).resolve()), token]
+
+    done = results.finished(out)
+    by_id: dict[str, dict[str, Any]] = {}
+    todo: list[Task] = []
+    for t in tasks:
+        if t.run_id in done:
+            by_id[t.run_id] = done[t.run_id]
+        elif t.run_id not in {u.run_id for u in todo}:
+            todo.append(t)
+    skipped = len({t.run_id for t in tasks if t.run_id in done})
+    flown = failed = 0
+    be = make_backend(backend, workers, address) if todo else None
+    n_workers = be.capacity if be is not None else 0
+    queue = deque(todo)
+    in_flight = 0
+    try:
+        with bars.bar(len({t.run_id for t in tasks}), f"campaign {name}") as bar:
+            bar.update(skipped)
+            bar.set_postfix(_postfix(by_id))
+            while queue or in_flight:
+                while queue and in_flight < be.capacity:
+                    t = queue.popleft()
+                    t.attempts += 1
+                    be.submit(t, {"config": t.config, "marker": marker})
+                    in_flight += 1
+                t, res = be.next()
+                in_flight -= 1
+                if not res.get("ok"):
+                    t.reasons.append(res.get("reason", "unknown"))
+                    if t.attempts < MAX_ATTEMPTS:
+                        queue.appendleft(t)
+                        continue
+                row = _row(name, t, res, out)
+                if res.get("ok") and res.get("log") is not None:
+                    _write_bytes(out / row["log"], res["log"])
+                results.write(out, row)
+                by_id[t.run_id] = row
+                if row["status"] == "failed":
+                    failed += 1
+                else:
+                    flown += 1
+                bar.update(1)
+                bar.set_postfix(_postfix(by_id))
+    finally:
+        if be is not None:
+            be.close()
+    rows = [by_id[t.run_id] for t in tasks]
+    return CampaignResult(name, out, rows, flown, skipped, failed, time.perf_counter() - t0,
+                          backend, n_workers)
+
+
+def _write_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _row(name: str, t: Task, res: dict[str, Any], out: Path) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "run_id": t.run_id, "index": t.index, "campaign": name, "repeat": t.repeat,
+        "attempts": t.attempts, "worker": res.get("worker", ""),
+        "finished_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+        "config": json.dumps({k: v for k, v in t.config.items() if k != "out"},
+                             sort_keys=True),
+        **{f"param.{k}": v for k, v in t.params.items()},
+    }
+    if res.get("ok"):
+        row.update(res["row"])
+        row["log"] = str(Path(t.config["out"]).relative_to(Path(out).resolve()))
+    else:
+        row.update(status="failed", reason="; ".join(t.reasons), passed=False, log=None)
+    return row
