@@ -378,13 +378,19 @@ class RayBackend:
             self._ray.shutdown()
 
 
-def make_backend(name: str, workers: int | None, address: str | None):
+def check_backend(name: str, workers: int | None, address: str | None) -> None:
+    """Refuse a backend, worker count or address that cannot work, naming it."""
     if name not in BACKENDS:
         raise ValueError(f"unknown backend {name!r}; allowed: {', '.join(BACKENDS)}")
-    if workers is not None and (isinstance(workers, bool) or workers < 1):
-        raise ValueError(f"workers = {workers}; allowed: an integer >= 1")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise ValueError(f"workers = {workers!r}; allowed: an integer >= 1")
     if address and name != "ray":
         raise ValueError(f"an address ({address}) is for the ray backend; got {name!r}")
+
+
+def make_backend(name: str, workers: int | None, address: str | None):
+    check_backend(name, workers, address)
     return {"inline": InlineBackend, "local": LocalBackend, "ray": RayBackend}[name](
         workers, address)
 
@@ -445,8 +451,7 @@ def run_campaign(what: Spec | Sequence[RunConfig | dict[str, Any]], backend: str
     t0 = time.perf_counter()
     spec_name = what.name if isinstance(what, Spec) else (name or "campaign")
     out = Path(out) if out is not None else Path("logs/campaigns") / spec_name
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")
+    check_backend(backend, workers, address)
     _, tasks = plan(what, out)
     name = spec_name
     out.mkdir(parents=True, exist_ok=True)

@@ -272,7 +272,9 @@ def parse(data: dict, source: str = "campaign spec", default_name: str = "campai
         raise SpecError(f"{where}: random.draws = {draws!r}; allowed: an integer >= 1")
     if isinstance(rng_seed, bool) or not isinstance(rng_seed, int) or rng_seed < 0:
         raise SpecError(f"{where}: random.rng_seed = {rng_seed!r}; allowed: an integer >= 0")
-    rand = _flatten(rand, _is_draw)
+    # a leaf is a draw, or anything meant as one (a table of lists: {gauss = [0, 1]})
+    rand = _flatten(rand, lambda v: _is_draw(v) or (bool(v) and not any(
+        isinstance(x, dict) for x in v.values())))
     for k in rand:
         if k in axes:
             raise SpecError(f"{where}: {k} is both in grid and random; allowed: one of them")
