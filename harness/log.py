@@ -34,7 +34,7 @@ import math
 import os
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from importlib import metadata as _importlib_metadata
 from pathlib import Path
@@ -59,8 +59,8 @@ try:  # fast path: C encoder with numpy support, NaN/inf -> null by itself
 except ImportError:  # pragma: no cover - exercised only where orjson is missing
     _orjson = None
 
-__all__ = ["CONTROL", "EVENTS", "PLANT", "TOPICS", "RunData", "RunLog", "encode", "iter_records",
-           "read_metadata", "read_run", "recover", "versions"]
+__all__ = ["CONTROL", "EVENTS", "PLANT", "TOPICS", "RunData", "RunLog", "decode", "encode",
+           "iter_records", "read_metadata", "read_run", "recover", "run_data", "versions"]
 
 
 # ------------------------------------------------------------------------------------ schemas
@@ -226,6 +226,7 @@ if _orjson is not None:
                             "None, lists, dicts with str keys, numpy arrays") from None
 
     _loads = _orjson.loads
+    decode = _orjson.loads
 else:  # pragma: no cover
     _OPT = 0
 
@@ -233,7 +234,7 @@ else:  # pragma: no cover
         raise TypeError("no orjson")  # sends RunLog.write to the standard-library path
 
     encode = _dumps_std
-    _loads = json.loads
+    _loads = decode = json.loads
 
 
 def _jsonable(obj: Any) -> Any:
@@ -506,6 +507,13 @@ def _columns(dicts: list[dict[str, Any]]) -> dict[str, np.ndarray]:
 
 def read_run(path: str | os.PathLike[str]) -> RunData:
     """Read a whole log into :class:`RunData` (arrays in log-time order, NaN for null)."""
+    return run_data(iter_records(path), read_metadata(path), str(path))
+
+
+def run_data(records: Iterable[tuple[str, float, dict[str, Any]]],
+             metadata: dict[str, dict[str, Any]], path: str = "") -> RunData:
+    """:class:`RunData` from a log's records as :func:`iter_records` gives them (decoded
+    messages, NaN as None, in log-time order) and its metadata: what :func:`read_run` reads."""
     plant_rows: dict[str, list[Any]] = {k: [] for k in _PLANT_SHAPES}
     ctrl_rows: dict[str, list[Any]] = {k: [] for k in _CONTROL_SHAPES}
     refs: list[dict[str, Any]] = []
@@ -514,7 +522,7 @@ def read_run(path: str | os.PathLike[str]) -> RunData:
     status: list[str] = []
     est_status: list[str] = []
     events: list[dict[str, Any]] = []
-    for topic, t_s, msg in iter_records(path):
+    for topic, t_s, msg in records:
         if topic == PLANT:
             for k, rows in plant_rows.items():
                 rows.append(t_s if k == "t_s" else msg.get(k))
@@ -536,8 +544,7 @@ def read_run(path: str | os.PathLike[str]) -> RunData:
     control["extra"] = _columns(extras)
     control["estimator_status"] = est_status
     control["estimator_extra"] = _columns(est_extras)
-    return RunData(metadata=read_metadata(path), plant=plant, control=control, events=events,
-                   path=str(path))
+    return RunData(metadata=metadata, plant=plant, control=control, events=events, path=path)
 
 
 # ---------------------------------------------------------------------------------- recovery

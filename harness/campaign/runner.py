@@ -186,11 +186,12 @@ def fly(payload: dict[str, Any]) -> dict[str, Any]:
             cfg = replace(cfg, out=tmp / Path(cfg.out).name)
         Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
         from harness.bridge import run
-        from harness.log import read_run
+        from harness.log import read_metadata, run_data
 
-        res = run(cfg)
-        row = results.measure(read_run(res.log_path), res.plant_steps, res.control_steps,
-                              res.wall_s)
+        rec = _Recorder()
+        res = run(cfg, extra_sinks=[rec])
+        data = run_data(rec.records(), read_metadata(res.log_path), str(res.log_path))
+        row = results.measure(data, res.plant_steps, res.control_steps, res.wall_s)
         log = None if shared else Path(res.log_path).read_bytes()
         return {"ok": True, "row": row, "log": log, "worker": worker}
     except Exception as e:  # a run that raises is the campaign's to retry, not ours
@@ -200,6 +201,30 @@ def fly(payload: dict[str, Any]) -> dict[str, Any]:
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+class _Recorder:
+    """A sink that keeps each record as the log encodes it, so the run's metrics come from
+    the bytes the log holds without parsing the MCAP file back (~50 ms a 10 s run)."""
+
+    def __init__(self) -> None:
+        from harness.log import encode
+
+        self._encode = encode
+        self._items: list[tuple[str, float, bytes]] = []
+
+    def write(self, topic: str, t_s: float, msg: dict) -> None:
+        self._items.append((topic, t_s, self._encode(msg)))
+
+    def close(self, outcome: dict) -> None:
+        pass
+
+    def records(self):  # -> Iterator[tuple[str, float, dict]], as harness.log.iter_records
+        from harness.log import decode
+
+        # the log's order: by time, ties in the order written (a stable sort)
+        for topic, t_s, data in sorted(self._items, key=lambda item: item[1]):
+            yield topic, t_s, decode(data)
 
 
 def _reads(path: str) -> str | None:

@@ -15,6 +15,12 @@ Three things, each flown through the bridge into MCAP logs and measured from the
   (lmpc on the "linear" plant, the ``pullup`` maneuver): compute saved and performance lost
   against the unblocked MPC.
 
+Every run is flown by the campaign runner (:func:`harness.campaign.run_campaign`): the logs
+go to ``<out>/runs/<run id>.mcap``, a rerun into the same ``--out`` flies only what is not
+there yet (a fresh folder for fresh compute timings), and ``--backend local --workers N``
+flies them in parallel (the default, ``inline``, flies one after another in this process, as
+compute timings on a shared machine want).
+
 Command line: ``viper blocking {reproduce,sweep,sweep-rel,mimo}`` (or
 ``python -m harness.studies.blocking {reproduce,...}``).
 """
@@ -29,8 +35,6 @@ from pathlib import Path
 import numpy as np
 
 from aircraft.states import DEG, U, state_index
-from controllers.blocking import fixed_blocking_matrix, matrix_to_blocks
-from controllers.lmpc import AIRFRAME_DEFAULTS
 from harness.plots import pyplot, save_figure
 
 #: Section 4.4's reported figures: rise time s, settling time s, overshoot %, compute s (the
@@ -140,27 +144,67 @@ def solver_name(log: Path) -> str:
     return str(opts.get("solver", getattr(LmpcOptions(), "solver", "osqp")))
 
 
-def measure(plant: str, maneuver: str, options: dict, out: Path, period_s: float,
-            signal: str, label: str, repeats: int = 3) -> RunSummary:
-    """Fly a run ``repeats`` times; performance from the first log (the runs are
-    deterministic), compute as the median over the repeats of each run's per-step median
-    (worst: the worst step of all), so one run's scheduling noise on a shared machine does
-    not decide a comparison. Repeats go to a scratch log next to ``out``, then removed."""
-    r = summarise(fly(plant, maneuver, options, out, period_s, label), label, signal)
-    meds, qps, tots, worst = [r.metrics["step_median_ms"]], [r.metrics["qp_median_ms"]], [
-        r.metrics["compute_s"]], [r.metrics["step_worst_ms"]]
-    scratch = out.with_name(out.stem + ".repeat.mcap")
-    for _ in range(repeats - 1):
-        x = summarise(fly(plant, maneuver, options, scratch, period_s, label), label, signal)
-        meds.append(x.metrics["step_median_ms"])
-        qps.append(x.metrics["qp_median_ms"])
-        tots.append(x.metrics["compute_s"])
-        worst.append(x.metrics["step_worst_ms"])
-    scratch.unlink(missing_ok=True)
-    r.metrics.update(step_median_ms=float(np.median(meds)), qp_median_ms=float(np.median(qps)),
-                     compute_s=float(np.median(tots)), step_worst_ms=float(np.max(worst)),
-                     repeats=float(repeats))
-    return r
+@dataclass(frozen=True)
+class Case:
+    """One configuration of a study: flown ``repeats`` times, measured as one row."""
+
+    plant: str
+    maneuver: str
+    options: dict
+    period_s: float
+    signal: str
+    label: str
+    extra: dict = field(default_factory=dict)
+
+
+def measure_all(cases: list[Case], out: Path, repeats: int = 3, backend: str = "inline",
+                workers: int | None = None, name: str = "blocking") -> list[RunSummary]:
+    """Fly every case ``repeats`` times through the campaign runner (one campaign, so one
+    progress bar and one pool) into ``out``; one :class:`RunSummary` per case.
+
+    Performance from the first repeat's log (the runs are deterministic: the repeats' logs
+    are the same bar the clock), compute as the median over the repeats of each run's
+    per-step median (worst: the worst step of all), so one run's scheduling noise on a shared
+    machine does not decide a comparison. A run that aborted or could not be flown stops the
+    study, naming it.
+    """
+    from harness.campaign import run_campaign
+
+    runs = [{"maneuver": c.maneuver, "controller": "blocking", "plant": c.plant,
+             "sensors": "truth", "control_period_s": c.period_s,
+             "controller_options": dict(c.options), "repeat": k}
+            for c in cases for k in range(repeats)]
+    print(f"{name}: {len(cases)} configurations x {repeats} repeats = {len(runs)} runs "
+          f"({backend}), logs in {out / 'runs'}", flush=True)
+    res = run_campaign(runs, backend=backend, workers=workers, out=out, name=name)
+    summaries = []
+    for i, c in enumerate(cases):
+        reps = []
+        for k in range(repeats):
+            row = res.rows[i * repeats + k]
+            if row["status"] != "ok":
+                raise RuntimeError(f"{c.label}: run aborted: {row['reason']}")
+            reps.append(summarise(res.log(i * repeats + k), c.label, c.signal))
+        r = reps[0]
+        r.extra.update(c.extra)
+        r.metrics.update(
+            step_median_ms=float(np.median([x.metrics["step_median_ms"] for x in reps])),
+            qp_median_ms=float(np.median([x.metrics["qp_median_ms"] for x in reps])),
+            compute_s=float(np.median([x.metrics["compute_s"] for x in reps])),
+            step_worst_ms=float(np.max([x.metrics["step_worst_ms"] for x in reps])),
+            repeats=float(repeats))
+        summaries.append(r)
+    return summaries
+
+
+def _iters(rows: list[RunSummary]) -> bool:
+    """Whether the QP solver reported iterations (DAQP, the default, reports none): the tables
+    show the column only then."""
+    return any(np.isfinite(r.metrics["iters_mean"]) for r in rows)
+
+
+def _iter_cell(m: dict[str, float], shown: bool) -> str:
+    return f" {_f(m['iters_mean'], '.1f'):>5}" if shown else ""
 
 
 # --------------------------------------------------------------------------------------------
@@ -169,24 +213,23 @@ def measure(plant: str, maneuver: str, options: dict, out: Path, period_s: float
 
 
 def reproduce(out_dir: Path = Path("logs/blocking"), e_th: float = 1e-3,
-              options: dict | None = None, plots: bool = True, repeats: int = 3
-              ) -> list[RunSummary]:
+              options: dict | None = None, plots: bool = True, repeats: int = 3,
+              backend: str = "inline", workers: int | None = None) -> list[RunSummary]:
     """Fly section 4.4's three strategies (and the unblocked MPC), print, plot, return."""
+    from controllers.blocking import fixed_blocking_matrix, matrix_to_blocks
+    from controllers.lmpc import AIRFRAME_DEFAULTS
+
     out_dir.mkdir(parents=True, exist_ok=True)
-    rows = []
-    for strat in ("none", "fixed", "moving", "lqr"):
-        opts = {"strategy": strat, "e_th": e_th, **(options or {})}
-        rows.append(measure("pitch", "pitch-step", opts, out_dir / f"pitch-{strat}.mcap",
-                            PITCH_PERIOD_S, "theta", strat, repeats))
+    cases = [Case("pitch", "pitch-step", {"strategy": strat, "e_th": e_th, **(options or {})},
+                  PITCH_PERIOD_S, "theta", strat) for strat in ("none", "fixed", "moving", "lqr")]
     # "blocking 3 consecutive inputs" read as Table 4.1 draws it: the first move free, then
     # blocks of 3 ((1, 3, 3, 3) at N = 10)
     n = int((options or {}).get("N", AIRFRAME_DEFAULTS["pitch"]["N"]))
     lengths = [1, *matrix_to_blocks(fixed_blocking_matrix(n - 1, min(3, n - 1)))] if n > 1 else [1]
-    table41 = measure("pitch", "pitch-step", {"strategy": "fixed", "blocks": lengths,
-                                             **(options or {})},
-                      out_dir / "pitch-fixed-1333.mcap", PITCH_PERIOD_S, "theta", "fixed",
-                      repeats)
-    table41.extra["variant"] = 1.0
+    cases.append(Case("pitch", "pitch-step", {"strategy": "fixed", "blocks": lengths,
+                                              **(options or {})}, PITCH_PERIOD_S, "theta",
+                      "fixed", {"variant": 1.0}))
+    *rows, table41 = measure_all(cases, out_dir, repeats, backend, workers, "blocking 4.4")
     print_table([*rows, table41])
     if plots:
         for p in plot_figures(rows, out_dir):
@@ -200,8 +243,10 @@ def _f(v: float | None, fmt: str = ".2f") -> str:
 
 def print_table(rows: list[RunSummary]) -> None:
     print("Section 4.4, pitch model (4.7), the 20 deg step at 1 s: ours / dissertation")
+    iters = _iters(rows)
     print(f"{'strategy':20} {'tr s':>11} {'ts s':>11} {'OS %':>11} {'compute s':>12} "
-          f"{'vars/step':>14} {'step ms':>8} {'QP ms':>6} {'iters':>6} {'RMS deg':>8}")
+          f"{'vars/step':>14} {'step ms':>8} {'QP ms':>6}{' iters' if iters else ''} "
+          f"{'RMS deg':>8}")
     for r in rows:
         m, ref = r.metrics, DISSERTATION.get(r.label, {})
 
@@ -212,8 +257,9 @@ def print_table(rows: list[RunSummary]) -> None:
         name = "fixed 1,3,3,3 (T4.1)" if "variant" in r.extra else STRATEGY_LABEL[r.label]
         print(f"{name:20} {both('rise_time_s')} {both('settling_time_s')} "
               f"{both('overshoot_pct', '.1f')} {both('compute_s', '.3f'):>12} {vars_:>14} "
-              f"{m['step_median_ms']:8.3f} {m['qp_median_ms']:6.3f} "
-              f"{_f(m['iters_mean'], '.1f'):>6} {m['rms_error_deg']:8.3f}")
+              f"{m['step_median_ms']:8.3f} {m['qp_median_ms']:6.3f}"
+              f"{_iter_cell(m, iters)} "
+              f"{m['rms_error_deg']:8.3f}")
     print("tr 10-90 %, ts 2 % band, OS of the step; compute: ours = the controller's time summed "
           f"over the run's 100 steps (median of repeats; this machine, QP solver "
           f"{solver_name(rows[0].log)}), dissertation = "
@@ -266,32 +312,27 @@ SWEEP_E_TH = (0.0, 1e-6, 1e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1)
 
 
 def sweep(out_dir: Path = Path("logs/blocking/sweep"), e_ths: tuple[float, ...] = SWEEP_E_TH,
-          options: dict | None = None, plots: bool = True, repeats: int = 3
-          ) -> list[RunSummary]:
+          options: dict | None = None, plots: bool = True, repeats: int = 3,
+          backend: str = "inline", workers: int | None = None) -> list[RunSummary]:
     """Fly the pitch step with the LQR-based blocking at each e_th (rad), plus fixed and
     moving for reference; print and plot error / overshoot against variables and compute."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    rows = []
-    for e in e_ths:
-        opts = {"strategy": "lqr", "e_th": e, **(options or {})}
-        r = measure("pitch", "pitch-step", opts, out_dir / f"pitch-lqr-eth{e:g}.mcap",
-                    PITCH_PERIOD_S, "theta", "lqr", repeats)
-        r.extra["e_th"] = e
-        rows.append(r)
-    refs = []
-    for strat in ("fixed", "moving"):
-        refs.append(measure("pitch", "pitch-step", {"strategy": strat, **(options or {})},
-                            out_dir / f"pitch-{strat}.mcap", PITCH_PERIOD_S, "theta",
-                            strat, repeats))
+    cases = [Case("pitch", "pitch-step", {"strategy": "lqr", "e_th": e, **(options or {})},
+                  PITCH_PERIOD_S, "theta", "lqr", {"e_th": e}) for e in e_ths]
+    cases += [Case("pitch", "pitch-step", {"strategy": strat, **(options or {})},
+                   PITCH_PERIOD_S, "theta", strat) for strat in ("fixed", "moving")]
+    measured = measure_all(cases, out_dir, repeats, backend, workers, "e_th sweep")
+    rows, refs = measured[:len(e_ths)], measured[len(e_ths):]
+    iters = _iters(measured)
     print("e_th sweep, LQR-based blocking on the pitch step (e_th in rad of elevator), QP "
           f"solver {solver_name(rows[0].log)}")
-    print(f"{'e_th':>8} {'vars/step':>9} {'step ms':>8} {'QP ms':>7} {'iters':>6} "
+    print(f"{'e_th':>8} {'vars/step':>9} {'step ms':>8} {'QP ms':>7}{' iters' if iters else ''} "
           f"{'RMS err deg':>11} {'OS %':>6} {'tr s':>5} {'ts s':>5}")
     for r in [*rows, *refs]:
         m = r.metrics
         name = f"{r.extra['e_th']:8.0e}" if "e_th" in r.extra else f"{r.label:>8}"
         print(f"{name} {m['n_free_mean']:9.2f} {m['step_median_ms']:8.3f} "
-              f"{m['qp_median_ms']:7.3f} {_f(m['iters_mean'], '.1f'):>6} "
+              f"{m['qp_median_ms']:7.3f}{_iter_cell(m, iters)} "
               f"{m['rms_error_deg']:11.3f} {_f(m['overshoot_pct'], '6.2f')} "
               f"{_f(m['rise_time_s'], '5.2f')} {_f(m['settling_time_s'], '5.2f')}")
     if plots:
@@ -303,8 +344,10 @@ def plot_sweep(rows: list[RunSummary], refs: list[RunSummary], out_dir: Path) ->
     plt = pyplot()
 
     fig, axes = plt.subplots(3, 3, figsize=(14, 10))
+    # DAQP, the default solver, reports no iterations: the middle column is the whole
+    # controller step as the bridge timed it (the QP and the blocking around it)
     xs = (("n_free_mean", "decision variables per step (mean)"),
-          ("iters_mean", "QP solver iterations per step (mean)"),
+          ("step_median_ms", "controller step time, median of repeats (ms)"),
           ("qp_median_ms", "QP time per step, median of repeats (ms)"))
     ys = (("rms_error_deg", "RMS pitch tracking error (deg)"), ("overshoot_pct", "overshoot (%)"),
           ("settling_time_s", "settling time, 2 % (s)"))
@@ -340,34 +383,35 @@ SWEEP_E_TH_REL = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05)
 def sweep_relative(out_dir: Path = Path("logs/blocking/sweep-rel"),
                    cases: tuple[str, ...] = ("pitch", "linear", "jsbsim"),
                    rels: tuple[float, ...] = SWEEP_E_TH_REL, plots: bool = True,
-                   repeats: int = 1) -> dict[str, list[RunSummary]]:
+                   repeats: int = 1, backend: str = "inline", workers: int | None = None
+                   ) -> dict[str, list[RunSummary]]:
     """A systematic e_th: a fraction ``e_th_rel`` of the largest change of the offline LQR's
     increments, swept on the pitch model, the linear F-16 and the JSBSim F-16, each against
     its unblocked MPC. Returns case -> [unblocked, then one run per fraction]."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    res: dict[str, list[RunSummary]] = {}
-    print("e_th as a fraction of the largest LQR change: cost against the unblocked MPC")
-    print(f"{'case':7} {'e_th_rel':>8} {'e_th':>9} {'vars':>11} {'RMS / unbl.':>11} "
-          f"{'ts s (unbl.)':>13} {'OS % (unbl.)':>13} {'iters':>6}")
+    todo = []
     for c in cases:
         plant, man, period, sig = REL_CASES[c]
-        base = measure(plant, man, {"strategy": "none"}, out_dir / f"{c}-none.mcap", period,
-                       sig, "none", repeats)
-        rows = [base]
-        for rel in rels:
-            r = measure(plant, man, {"strategy": "lqr", "e_th_rel": rel},
-                        out_dir / f"{c}-rel{rel:g}.mcap", period, sig, "lqr", repeats)
-            r.extra["e_th_rel"] = rel
+        todo.append(Case(plant, man, {"strategy": "none"}, period, sig, "none"))
+        todo += [Case(plant, man, {"strategy": "lqr", "e_th_rel": rel}, period, sig, "lqr",
+                      {"e_th_rel": rel}) for rel in rels]
+    measured = iter(measure_all(todo, out_dir, repeats, backend, workers, "e_th_rel sweep"))
+    res: dict[str, list[RunSummary]] = {c: [next(measured) for _ in range(len(rels) + 1)]
+                                        for c in cases}
+    iters = _iters([r for rows in res.values() for r in rows])
+    print("e_th as a fraction of the largest LQR change: cost against the unblocked MPC")
+    print(f"{'case':7} {'e_th_rel':>8} {'e_th':>9} {'vars':>11} {'RMS / unbl.':>11} "
+          f"{'ts s (unbl.)':>13} {'OS % (unbl.)':>13}{' iters' if iters else ''}")
+    for c, (base, *runs) in res.items():
+        for r in runs:
             r.extra["e_th"] = _logged_e_th(r.log)
-            rows.append(r)
             m, b = r.metrics, base.metrics
-            print(f"{c:7} {rel:8.3f} {r.extra['e_th']:9.2e} "
+            print(f"{c:7} {r.extra['e_th_rel']:8.3f} {r.extra['e_th']:9.2e} "
                   f"{m['n_free_mean']:5.2f} / {b['n_free_mean']:<3.0f} "
                   f"{m['rms_error_deg'] / b['rms_error_deg']:11.3f} "
                   f"{_f(m['settling_time_s']):>6} ({_f(b['settling_time_s'])}) "
-                  f"{_f(m['overshoot_pct'], '.1f'):>6} ({_f(b['overshoot_pct'], '.1f')}) "
-                  f"{_f(m['iters_mean'], '.1f'):>6}")
-        res[c] = rows
+                  f"{_f(m['overshoot_pct'], '.1f'):>6} ({_f(b['overshoot_pct'], '.1f')})"
+                  f"{_iter_cell(m, iters)}")
     if plots:
         print(f"wrote {plot_sweep_relative(res, out_dir)}")
     return res
@@ -412,8 +456,8 @@ MIMO_E_TH = (1e-3, 3e-4, 1e-4)
 
 def mimo(out_dir: Path = Path("logs/blocking/mimo"), plant: str = "linear",
          e_ths: tuple[float, ...] = MIMO_E_TH, period_s: float = 0.02,
-         options: dict | None = None, plots: bool = True, repeats: int = 3
-         ) -> list[RunSummary]:
+         options: dict | None = None, plots: bool = True, repeats: int = 3,
+         backend: str = "inline", workers: int | None = None) -> list[RunSummary]:
     """Blocking on lmpc's two-input (throttle, elevator) F-16 MPC, flying ``pullup`` on the
     ``linear`` plant (the dissertation's LTI model) or on ``jsbsim`` (lmpc's design is then
     JSBSim's linearisation at trim; the offline LQR of the blocking runs on it too).
@@ -423,27 +467,25 @@ def mimo(out_dir: Path = Path("logs/blocking/mimo"), plant: str = "linear",
     differences are ~25 times smaller than at section 4.4's 10 Hz, so e_th scales down).
     """
     out_dir.mkdir(parents=True, exist_ok=True)
-    rows = []
     runs = [("none", {}), ("fixed", {}), ("moving", {})]
     runs += [("lqr", {"e_th": e}) for e in e_ths]
-    for strat, extra in runs:
-        opts = {"strategy": strat, **extra, **(options or {})}  # lmpc's own tuning
-        tag = strat + (f"-eth{extra['e_th']:g}" if extra else "")
-        r = measure(plant, "pullup", opts, out_dir / f"{plant}-pullup-{tag}.mcap", period_s,
-                    "alpha", strat, repeats)
-        r.extra.update(extra)
-        rows.append(r)
+    cases = [Case(plant, "pullup", {"strategy": strat, **extra, **(options or {})}, period_s,
+                  "alpha", strat, dict(extra)) for strat, extra in runs]  # lmpc's own tuning
+    rows = measure_all(cases, out_dir, repeats, backend, workers, "blocking mimo")
+    iters = _iters(rows)
     base = rows[0].metrics
     print(f"MIMO: lmpc (throttle + elevator, its own tuning) on the {plant} plant, pullup, "
           f"control period {period_s:g} s, QP solver {solver_name(rows[0].log)}")
-    print(f"{'strategy':24} {'vars/step':>9} {'QP ms':>7} {'vs none':>8} {'iters':>6} "
+    print(f"{'strategy':24} {'vars/step':>9} {'QP ms':>7} {'vs none':>8}"
+          f"{' iters' if iters else ''} "
           f"{'tr s':>6} {'ts s':>6} {'OS %':>6} {'RMS err deg':>11} {'vs none':>8}")
     for r in rows:
         m = r.metrics
         name = STRATEGY_LABEL[r.label] + (f" {r.extra['e_th']:.0e}" if "e_th" in r.extra
                                           else "")
         print(f"{name:24} {m['n_free_mean']:9.2f} {m['qp_median_ms']:7.3f} "
-              f"{m['qp_median_ms'] / base['qp_median_ms']:8.2f} {_f(m['iters_mean'], '.1f'):>6} "
+              f"{m['qp_median_ms'] / base['qp_median_ms']:8.2f}"
+              f"{_iter_cell(m, iters)} "
               f"{_f(m['rise_time_s'], '6.2f')} {_f(m['settling_time_s'], '6.2f')} "
               f"{_f(m['overshoot_pct'], '6.1f')} {m['rms_error_deg']:11.3f} "
               f"{m['rms_error_deg'] / base['rms_error_deg']:8.2f}")
@@ -489,6 +531,12 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--options", type=json.loads, default={},
                    help='extra controller options as JSON, e.g. \'{"r": [1.0]}\'')
     p.add_argument("--plant", default="linear", help="mimo only: linear (default) or jsbsim")
+    p.add_argument("--backend", choices=("inline", "local", "ray"), default="inline",
+                   help="the campaign runner's backend (default inline: one run after another "
+                   "in this process, the cleanest compute timings); runs already in --out are "
+                   "not flown again")
+    p.add_argument("--workers", type=int, default=None,
+                   help="parallel runs for --backend local or ray (default: one per CPU)")
     p.add_argument("--no-plots", action="store_true")
     p.set_defaults(func=cmd_blocking)
 
@@ -500,18 +548,22 @@ def cmd_blocking(a: argparse.Namespace) -> int:
         raise ValueError(f"--repeats {a.repeats}; allowed: an integer >= 1")
     if not isinstance(a.options, dict):
         raise ValueError(f"--options {a.options!r}; allowed: a JSON object")
+    if a.workers is not None and a.workers < 1:
+        raise ValueError(f"--workers {a.workers}; allowed: an integer >= 1")
     plots, n = not a.no_plots, a.repeats
+    run = {"backend": a.backend, "workers": a.workers}
     if a.what == "reproduce":
         reproduce(a.out or Path("logs/blocking"), 1e-3 if a.e_th is None else a.e_th,
-                  a.options, plots, n)
+                  a.options, plots, n, **run)
     elif a.what == "sweep":
-        sweep(a.out or Path("logs/blocking/sweep"), options=a.options, plots=plots, repeats=n)
+        sweep(a.out or Path("logs/blocking/sweep"), options=a.options, plots=plots, repeats=n,
+              **run)
     elif a.what == "sweep-rel":
-        sweep_relative(a.out or Path("logs/blocking/sweep-rel"), plots=plots, repeats=n)
+        sweep_relative(a.out or Path("logs/blocking/sweep-rel"), plots=plots, repeats=n, **run)
     else:
         e_ths = MIMO_E_TH if a.e_th is None else (a.e_th,)
         mimo(a.out or Path("logs/blocking/mimo"), a.plant, e_ths, options=a.options,
-             plots=plots, repeats=n)
+             plots=plots, repeats=n, **run)
     return 0
 
 

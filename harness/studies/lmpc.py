@@ -322,33 +322,41 @@ def fault_binds_at(data, tol_deg: float = 0.05) -> float | None:
 
 def detection_sweep(out_dir: Path = Path("logs/lmpc/detection"), n_faulty: int = 10,
                     n_free: int = 5, windows=(1, 3, 5, 10, 20),
-                    thresholds_deg=(0.1, 0.2, 0.5, 1.0, 2.0), plots: bool = True) -> dict:
+                    thresholds_deg=(0.1, 0.2, 0.5, 1.0, 2.0), plots: bool = True,
+                    backend: str = "local", workers: int | None = None) -> dict:
     """Fly seeded stall loads and fault-free runs (linear plant, noisy ``full`` sensors, LMPC
-    without FD), replay the detector on every log for every (dd, threshold); print and plot
-    detection delay (from the time the fault first cuts into the command) and false alarms."""
+    without FD) as one campaign (:func:`harness.campaign.run_campaign`: logs in
+    ``out_dir/runs/``, a rerun flies none again), replay the detector on every log for every
+    (dd, threshold); print and plot detection delay (from the time the fault first cuts into
+    the command) and false alarms."""
     from aircraft.linear_plant import LinearPlant
     from controllers.fault_detect import FdOptions
-    from harness.bridge import RunConfig, run
+    from harness.campaign import run_campaign
     from harness.log import read_run
 
     out_dir.mkdir(parents=True, exist_ok=True)
     alpha0_deg = LinearPlant().trim(500.0, 15000.0).x[S.ALPHA] / DEG
     rng = np.random.default_rng(2026)
-    runs = []
+    configs = []
     for i in range(n_faulty + n_free):
-        faulty = i < n_faulty
         fault = None
-        if faulty:
+        if i < n_faulty:
             fault = out_dir / f"stall-{i:02d}.toml"
             fault.write_text(_random_stall(rng))
-        print(f"  run {i + 1}/{n_faulty + n_free} ({'fault' if faulty else 'fault-free'})",
-              flush=True)
-        res = run(RunConfig(maneuver="pullup", controller="lmpc", plant="linear",
-                            target_deg=alpha0_deg + ALPHA_STEP_DEG, sensors="full", seed=i,
-                            fault=None if fault is None else str(fault),
-                            control_period_s=TS_S, controller_options=dict(TUNING),
-                            out=out_dir / f"run-{i:02d}.mcap"))
-        d = read_run(res.log_path)
+        configs.append({"maneuver": "pullup", "controller": "lmpc", "plant": "linear",
+                        "target_deg": alpha0_deg + ALPHA_STEP_DEG, "sensors": "full",
+                        "seed": i, "fault": None if fault is None else str(fault),
+                        "control_period_s": TS_S, "controller_options": dict(TUNING)})
+    print(f"fault detection: {n_faulty} seeded stall loads and {n_free} fault-free runs "
+          f"({backend}), logs in {out_dir / 'runs'}", flush=True)
+    res = run_campaign(configs, backend=backend, workers=workers, out=out_dir,
+                       name="lmpc detection")
+    runs = []
+    for i, row in enumerate(res.rows):
+        if res.log(i) is None:
+            raise RuntimeError(f"detection run {i} could not be flown: {row['reason']}")
+        d = read_run(res.log(i))
+        faulty = i < n_faulty
         runs.append((faulty, d, fault_binds_at(d) if faulty else None))
     table = []
     for dd in windows:
@@ -428,6 +436,11 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
                    "logs/lmpc[/jsbsim|/detection])")
     p.add_argument("--options", type=json.loads, default=None,
                    help="controller options as JSON (default: the recorded tuning)")
+    p.add_argument("--backend", choices=("local", "ray", "inline"), default="local",
+                   help="detection only: the campaign runner's backend (default local, a "
+                   "process pool); runs already in --out are not flown again")
+    p.add_argument("--workers", type=int, default=None,
+                   help="detection only: parallel runs (default: one per CPU)")
     p.add_argument("--no-plots", action="store_true")
     p.set_defaults(func=cmd_lmpc)
 
@@ -435,12 +448,15 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
 def cmd_lmpc(a: argparse.Namespace) -> int:
     if a.options is not None and not isinstance(a.options, dict):
         raise ValueError(f"--options {a.options!r}; allowed: a JSON object")
+    if a.workers is not None and a.workers < 1:
+        raise ValueError(f"--workers {a.workers}; allowed: an integer >= 1")
     if a.what == "reproduce":
         reproduce(a.out or Path("logs/lmpc"), plots=not a.no_plots, options=a.options)
     elif a.what == "jsbsim":
         jsbsim_compare(a.out or Path("logs/lmpc/jsbsim"))
     else:
-        detection_sweep(a.out or Path("logs/lmpc/detection"), plots=not a.no_plots)
+        detection_sweep(a.out or Path("logs/lmpc/detection"), plots=not a.no_plots,
+                        backend=a.backend, workers=a.workers)
     return 0
 
 
