@@ -10,6 +10,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import textwrap
 import threading
 import time
@@ -312,11 +313,15 @@ def ray_address(tmp_path_factory):
         return
     ray_cli = shutil.which("ray") or str(Path(sys.executable).with_name("ray"))
     port = _free_port()
+    # its own temp folder (short: Ray's sockets live there), so the head leaves no
+    # /tmp/ray/ray_current_cluster behind for another ray.init() on this machine to find
+    temp = Path(tempfile.mkdtemp(prefix="vray", dir="/tmp"))
     head = subprocess.Popen(
         [ray_cli, "start", "--head", "--block", "--node-ip-address=127.0.0.1",
          f"--port={port}", "--num-cpus=2", "--include-dashboard=false",
-         "--disable-usage-stats"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        env={**os.environ, "OPENBLAS_NUM_THREADS": "1"}, start_new_session=True)
+         "--disable-usage-stats", f"--temp-dir={temp}"], stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"},
+        start_new_session=True)
     address = f"127.0.0.1:{port}"
     try:
         import ray
@@ -337,6 +342,7 @@ def ray_address(tmp_path_factory):
             head.wait(60)
         except subprocess.TimeoutExpired:
             os.killpg(head.pid, signal.SIGKILL)
+        shutil.rmtree(temp, ignore_errors=True)
 
 
 def test_ray_cluster_flies_the_same_logs(tmp_path, ray_address):

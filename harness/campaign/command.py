@@ -1,7 +1,7 @@
 """``viper campaign SPEC [--backend local|ray|inline] [--workers N] [--address ADDR] [--out DIR]``
 and ``viper campaign report DIR``: the study hook (:func:`add_subcommand`) of the registry.
 
-A spec is a shipped name (``viper list`` shows them under studies; ``harness/campaigns/``) or
+A spec is a shipped name (``viper campaign --help`` lists them; ``harness/campaigns/``) or
 a path to a ``.toml`` file. The campaign ends with its counts and the report, and exits 0 when
 every run was flown (criteria failing is a result, not an error), 1 when some could not be
 (their rows say why; a rerun retries them and skips the rest), 130 on Ctrl-C (what finished

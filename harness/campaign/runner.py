@@ -177,6 +177,7 @@ def fly(payload: dict[str, Any]) -> dict[str, Any]:
     """
     tmp = None
     worker = f"{socket.gethostname()}:{os.getpid()}"
+    t0 = time.perf_counter()
     try:
         cfg = config_from_data(payload["config"])
         marker, token = payload.get("marker") or (None, None)
@@ -189,10 +190,14 @@ def fly(payload: dict[str, Any]) -> dict[str, Any]:
         from harness.log import read_metadata, run_data
 
         rec = _Recorder()
+        t1 = time.perf_counter()
         res = run(cfg, extra_sinks=[rec])
+        t2 = time.perf_counter()
         data = run_data(rec.records(), read_metadata(res.log_path), str(res.log_path))
         row = results.measure(data, res.plant_steps, res.control_steps, res.wall_s)
         log = None if shared else Path(res.log_path).read_bytes()
+        row["timing.run_s"] = t2 - t1  # bridge.run: design, trim, flight, log
+        row["timing.worker_s"] = time.perf_counter() - t0  # and the campaign's work around it
         return {"ok": True, "row": row, "log": log, "worker": worker}
     except Exception as e:  # a run that raises is the campaign's to retry, not ours
         last = traceback.extract_tb(e.__traceback__)[-1:] if e.__traceback__ else []
@@ -370,9 +375,9 @@ class RayBackend:
             try:
                 if address:
                     ray.init(address=address, runtime_env=env, log_to_driver=False)
-                else:
-                    ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False,
-                             runtime_env=env, log_to_driver=False)
+                else:  # "local": a new instance, never one someone else runs here
+                    ray.init(address="local", num_cpus=workers or os.cpu_count(),
+                             include_dashboard=False, runtime_env=env, log_to_driver=False)
             except (ConnectionError, RuntimeError, ValueError) as e:
                 raise ValueError(f"cannot start or join Ray at {address or 'a local cluster'}: "
                                  f"{str(e).splitlines()[0] if str(e) else type(e).__name__}"
