@@ -249,46 +249,69 @@ def test_sigkill_of_the_driver_loses_no_finished_run(tmp_path):
         assert read_run(res.log(i)).metadata["outcome"]["status"] == "ok"
 
 
+def _writer_of(path: Path) -> int | None:
+    """The process that has ``path`` open (the worker flying that run), or None."""
+    target = str(path)
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            for fd in (d / "fd").iterdir():
+                if os.readlink(fd) == target:
+                    return int(d.name)
+        except OSError:
+            continue
+    return None
+
+
+class _Killer(threading.Thread):
+    """SIGKILLs the process writing ``log`` (the worker flying that run), ``times`` times:
+    each time a process (a new one, the retry's) has it open."""
+
+    def __init__(self, log: Path, times: int) -> None:
+        super().__init__(daemon=True)
+        self.log, self.times, self.killed = log, times, []
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        while len(self.killed) < self.times and not self.stop.is_set():
+            pid = _writer_of(self.log) if self.log.exists() else None
+            if pid is not None and pid not in self.killed:
+                os.kill(pid, signal.SIGKILL)
+                self.killed.append(pid)
+            time.sleep(0.005)
+
+    def __exit__(self, *exc) -> None:
+        self.stop.set()
+        self.join(5)
+
+    def __enter__(self) -> _Killer:
+        self.start()
+        return self
+
+
+def _log_of(runs: list[dict], i: int, out: Path) -> Path:
+    from harness.campaign.runner import plan
+
+    return Path(plan(runs, out)[1][i].config["out"])
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc to find the worker")
 def test_a_killed_worker_and_a_run_that_raises_are_retried_once_then_failed(tmp_path):
     """A pool of one: the first run's worker is SIGKILLed twice mid-flight, the second run
     cannot trim (150 ft/s at 40 000 ft); both are flown twice, then recorded failed with the
     reason; the third flies. A rerun (no killer) retries only the failed ones."""
-    victim = _short(duration_s=10.0)
-    runs = [victim, _short(vt_fps=150.0, alt_ft=40000.0), _short()]
+    runs = [_short(duration_s=10.0), _short(vt_fps=150.0, alt_ft=40000.0), _short()]
     out = tmp_path / "c"
-    killed: list[int] = []
-    stop = threading.Event()
-
-    def killer() -> None:
-        log = None
-        since = 0
-        while len(killed) < 2 and not stop.is_set():
-            if log is None:
-                found = list((out / "runs").glob("*.mcap")) if (out / "runs").is_dir() else []
-                log = found[0] if found else None  # the victim flies first
-            for pid in _children(os.getpid()):
-                cmd = (Path("/proc") / str(pid) / "cmdline").read_bytes() if _alive(pid) else b""
-                if (b"spawn_main" in cmd and b"resource_tracker" not in cmd and pid not in killed
-                        and log is not None and log.exists() and log.stat().st_mtime_ns > since):
-                    os.kill(pid, signal.SIGKILL)
-                    killed.append(pid)
-                    since = time.time_ns()
-            time.sleep(0.005)
-
-    th = threading.Thread(target=killer, daemon=True)
-    th.start()
-    try:
+    with _Killer(_log_of(runs, 0, out), times=2) as killer:
         res = run_campaign(runs, backend="local", workers=1, out=out, progress=False)
-    finally:
-        stop.set()
-        th.join(5)
-    assert len(killed) == 2
+    assert len(killer.killed) == 2
     v, trim, ok = res.rows
     assert v["status"] == "failed" and v["attempts"] == 2 and v["log"] is None
     assert v["reason"].count("died (signal 9)") == 2, v["reason"]
     assert trim["status"] == "failed" and trim["attempts"] == 2
     assert trim["reason"].startswith("TrimError") and "150" in trim["reason"]
-    assert ok["status"] == "ok" and ok["attempts"] == 1
+    assert ok["status"] == "ok" and ok["attempts"] == 1 and ok["retried_after"] == ""
     assert (res.flown, res.skipped, res.failed) == (1, 0, 2)
     again = run_campaign(runs, backend="local", workers=1, out=out, progress=False)
     assert (again.flown, again.skipped, again.failed) == (1, 1, 1)
@@ -345,14 +368,22 @@ def ray_address(tmp_path_factory):
         shutil.rmtree(temp, ignore_errors=True)
 
 
-def test_ray_cluster_flies_the_same_logs(tmp_path, ray_address):
-    runs = [_short(vt_fps=v, seed=2) for v in (460.0, 540.0)] + [_short(controller="lmpc")]
-    ray_res = run_campaign(runs, backend="ray", address=ray_address, workers=2,
-                           out=tmp_path / "ray", progress=False)
+def test_ray_cluster_flies_the_same_logs_and_retries_a_killed_worker(tmp_path, ray_address):
+    """On the cluster: the logs equal those flown here; the worker flying the first run is
+    SIGKILLed once mid-flight, and the run is flown again on another."""
+    runs = [_short(vt_fps=460.0, seed=2, duration_s=10.0), _short(vt_fps=540.0, seed=2),
+            _short(controller="lmpc")]
+    out = tmp_path / "ray"
+    with _Killer(_log_of(runs, 0, out), times=1) as killer:
+        ray_res = run_campaign(runs, backend="ray", address=ray_address, workers=2, out=out,
+                               progress=False)
     assert (ray_res.flown, ray_res.failed) == (3, 0)
+    assert len(killer.killed) == 1
+    first = ray_res.rows[0]
+    assert first["attempts"] == 2 and "worker died" in first["retried_after"], first
     assert all(r["worker"] for r in ray_res.rows)
     here = run_campaign(runs, backend="inline", out=tmp_path / "inline", progress=False)
-    for i in range(3):
+    for i in range(3):  # the retried run too
         assert ray_res.rows[i]["run_id"] == here.rows[i]["run_id"]
         assert log_digest(ray_res.log(i)) == log_digest(here.log(i))
         assert ray_res.rows[i]["alpha.max_abs_error"] == here.rows[i]["alpha.max_abs_error"]

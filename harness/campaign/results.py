@@ -9,7 +9,8 @@ Columns (a dot separates a group from its member):
 - identity and outcome: ``run_id``, ``index`` (position in the campaign), ``campaign``,
   ``repeat``, ``status`` ("ok": flown to the end; "aborted": the run stopped early, e.g. the
   plant diverged, its log says why; "failed": it could not be flown: it raised, or its worker
-  died, twice), ``reason``, ``attempts``, ``passed`` (flown to the end and every criterion
+  died, twice), ``reason``, ``attempts``, ``retried_after`` (why an earlier attempt did not
+  finish, "" if none), ``passed`` (flown to the end and every criterion
   passed), ``log`` (the MCAP log, relative to ``<out>``), ``worker``, ``finished_utc``;
 - the run: ``config`` (its RunConfig as JSON), ``param.<name>`` for each varied parameter;
 - per tracked signal (``alpha``, ``beta``, ...), its first step as :mod:`harness.metrics`

@@ -559,6 +559,8 @@ def _row(name: str, t: Task, res: dict[str, Any], out: Path) -> dict[str, Any]:
     if res.get("ok"):
         row.update(res["row"])
         row["log"] = str(Path(t.config["out"]).relative_to(Path(out).resolve()))
+        row["retried_after"] = "; ".join(t.reasons)  # why an earlier attempt did not finish
     else:
-        row.update(status="failed", reason="; ".join(t.reasons), passed=False, log=None)
+        row.update(status="failed", reason="; ".join(t.reasons), passed=False, log=None,
+                   retried_after="; ".join(t.reasons[:-1]))
     return row
