@@ -14,14 +14,15 @@ without advancing time. The derivatives are then read from JSBSim's own outputs 
 This is cleaner than differencing a short time step: no integration error, no actuator or
 engine transient, and the derivative is exactly the one JSBSim integrates.
 
-Every evaluation starts from the same JSBSim state, so ``f(x, u)`` is a function of ``(x, u)``
-alone, to the bit: JSBSim's initial-condition object keeps the previous evaluation's velocity,
-attitude and implied wind and re-derives each newly set value from them, carrying round-off
-from one evaluation to the next (about 1e-14 in ``f``, 1e-11 in an LQR gain, so a second design
-in one process, and the runs flown with it, differed from the first). Before each pass the
-model loads an empty ``<planet>``, which changes no constant but makes JSBSim re-initialise
-the initial-condition object and every model (``FGFDMExec::LoadPlanet``); ~10 us of the
-~120 us an evaluation costs. Central differences
+Nothing that came before changes a number: ``f(x, u)`` is a function of ``(x, u)`` alone, and
+a linearisation or a frozen point of its point alone, to the bit. JSBSim's initial-condition
+object keeps the previous evaluation's velocity, attitude and implied wind and re-derives each
+newly set value from them, carrying round-off from one evaluation to the next (about 1e-14 in
+``f``, 1e-11 in an LQR gain, so a second design in one process, and the runs flown with it,
+differed from the first). So each of them first loads an empty ``<planet>``, which changes no
+constant but makes JSBSim re-initialise the initial-condition object and every model
+(``FGFDMExec::LoadPlanet``), and then evaluates in a fixed order: about 30 us once per
+linearisation (its ~30 evaluations cost ~2 ms). Central differences
 of ``f`` give the continuous ``A = df/dx`` and ``B = df/du`` in the project ordering
 (:mod:`aircraft.states`).
 
@@ -131,7 +132,12 @@ class JSBSimModel:
         The thrust is the steady thrust of ``u[throttle]``; ``x[Pa]`` only enters Pa_dot
         (see the module docstring for how :func:`linearize` folds the two together).
         """
-        fdm = self._reset()
+        self._reset()
+        return self._f(x, u)
+
+    def _f(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """:meth:`f` from wherever the FDM is (a caller that reset it decides the order)."""
+        fdm = self.fdm
         vt, alpha, beta = x[S.VT], x[S.ALPHA], x[S.BETA]
         fdm["ic/h-sl-ft"] = x[S.H]
         fdm["ic/phi-rad"] = x[S.PHI]
@@ -183,7 +189,8 @@ class JSBSimModel:
         """Central differences of :meth:`f` about (x0, u0)."""
         x0 = np.asarray(x0, float).copy()
         u0 = np.asarray(u0, float).copy()
-        f0 = self.f(x0, u0)
+        self._reset()  # once: the evaluations below then always run in the same order
+        f0 = self._f(x0, u0)
         A = np.zeros((N_X, N_X))
         B = np.zeros((N_X, N_U))
         for i in range(N_X):
@@ -191,11 +198,11 @@ class JSBSimModel:
                 continue  # filled below from the throttle column
             dx = np.zeros(N_X)
             dx[i] = DX[i]
-            A[:, i] = (self.f(x0 + dx, u0) - self.f(x0 - dx, u0)) / (2 * DX[i])
+            A[:, i] = (self._f(x0 + dx, u0) - self._f(x0 - dx, u0)) / (2 * DX[i])
         for j in range(N_U):
             du = np.zeros(N_U)
             du[j] = DU[j]
-            B[:, j] = (self.f(x0, u0 + du) - self.f(x0, u0 - du)) / (2 * DU[j])
+            B[:, j] = (self._f(x0, u0 + du) - self._f(x0, u0 - du)) / (2 * DU[j])
         # Engine: the thrust effect of throttle becomes the effect of Pa (see module docstring).
         dpa = (self.pa_steady(u0[U.THROTTLE] + DU[0])
                - self.pa_steady(u0[U.THROTTLE] - DU[0])) / (2 * DU[0])
@@ -223,8 +230,9 @@ class JSBSimModel:
         x[S.ALPHA] = alpha
         x[S.THETA] = alpha  # gamma = 0 at this instant
         e_max = ACTUATORS[0].limit_rad
+        self._reset()  # once, as in linearize
         for _ in range(iters):
-            f = self.f(x, u)
+            f = self._f(x, u)
             res = np.array([f[S.ALPHA], f[S.Q]])
             if np.max(np.abs(res)) < 1e-9:
                 break
@@ -232,9 +240,9 @@ class JSBSimModel:
             for k, (vec, idx, h) in enumerate(((x, S.Q, 1e-3), (u, U.ELEVATOR, 1e-3))):
                 save = vec[idx]
                 vec[idx] = save + h
-                fp = self.f(x, u)
+                fp = self._f(x, u)
                 vec[idx] = save - h
-                fm = self.f(x, u)
+                fm = self._f(x, u)
                 vec[idx] = save
                 J[:, k] = [(fp[S.ALPHA] - fm[S.ALPHA]) / (2 * h), (fp[S.Q] - fm[S.Q]) / (2 * h)]
             step = np.linalg.solve(J, -res)
