@@ -23,7 +23,7 @@ from aircraft.states import DEG, S
 from harness import faults
 from harness.campaign import results, run_campaign
 from harness.campaign.identity import log_digest
-from harness.campaign.report import summarise
+from harness.campaign.report import campaign_rows, summarise
 from harness.campaign.spec import SpecError, load, parse
 from harness.cli import main
 from harness.log import read_run
@@ -186,6 +186,10 @@ def test_rows_read_back_with_pyarrow_match_the_logs_and_a_rerun_skips_them(tmp_p
     rise = [r["alpha.rise_time_s"] for r in res.rows]
     assert s["signals"]["alpha"]["rise_time_s"]["p50"] == pytest.approx(np.median(rise))
     assert s["varied"] == ["vt_fps"]
+    # another plan into the same folder: the report is of it alone, the older rows kept aside
+    other = run_campaign([_short(vt_fps=500.0)], backend="inline", out=tmp_path, progress=False)
+    rows, missing, stale = campaign_rows(tmp_path)
+    assert [r["run_id"] for r in rows] == [other.rows[0]["run_id"]] and (missing, stale) == (0, 2)
 
 
 def _children(pid: int) -> list[int]:

@@ -256,17 +256,38 @@ def _against(plt, save_figure, rows, metrics, param: str, folder: Path) -> Path:
     return save_figure(fig, folder / f"metrics_vs_{safe}.png", f"metrics against {param}")
 
 
+def campaign_rows(out: Path) -> tuple[list[dict[str, Any]], int, int]:
+    """The rows of the campaign as last planned in ``out`` (its ``campaign.json``), in its
+    order; how many of its runs have no row yet; how many rows on disk belong to no run of it
+    (an earlier plan: another spec, older code). Without a plan: every row."""
+    every = results.rows(out)
+    plan = results.manifest(out)
+    if plan is None:
+        return every, 0, 0
+    by_id = {r["run_id"]: r for r in every}
+    ids = list(dict.fromkeys(plan["runs"]))
+    rows = [by_id[i] for i in ids if i in by_id]
+    return rows, len(ids) - len(rows), len(by_id.keys() - set(ids))
+
+
 def report(out: Path, draw: bool = True, title: str = "") -> dict[str, Any]:
     """Read ``out``'s rows, print the summary, write ``out/report/`` (summary.json, plots)."""
     out = Path(out)
     if not out.is_dir():
         raise ValueError(f"campaign folder {str(out)!r} does not exist")
-    rows = results.rows(out)
+    rows, missing, stale = campaign_rows(out)
     if not rows:
         raise ValueError(f"campaign folder {str(out)!r} has no results (no "
-                         f"{results.folder(out).name}/*.parquet)")
+                         f"{results.folder(out).name}/*.parquet of its runs)")
     s = summarise(rows)
+    s["counts"].update(not_flown_yet=missing, rows_of_other_plans=stale)
     print_summary(s, title)
+    if missing:
+        print(f"{missing} of the campaign's runs have no row yet: run the campaign again to fly "
+              "them")
+    if stale:
+        print(f"({stale} rows in {results.folder(out)} belong to an earlier plan, e.g. older "
+              "code, and are left out)")
     folder = out / "report"
     folder.mkdir(exist_ok=True)
     (folder / "summary.json").write_text(json.dumps(s, indent=2, default=str))

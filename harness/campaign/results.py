@@ -106,6 +106,27 @@ def write(out: Path, row: dict[str, Any]) -> Path:
     return path
 
 
+MANIFEST = "campaign.json"
+
+
+def write_manifest(out: Path, name: str, run_ids: list[str]) -> None:
+    """``<out>/campaign.json``: the campaign's runs, in order, as last planned. The report
+    reads the rows of these (a row of an earlier plan, e.g. flown by older code, is not one
+    of them)."""
+    from datetime import UTC, datetime
+
+    path = Path(out) / MANIFEST
+    tmp = path.with_name(f".{MANIFEST}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps({"name": name, "planned_utc": datetime.now(UTC).isoformat(
+        timespec="seconds"), "runs": run_ids}, indent=1))
+    os.replace(tmp, path)
+
+
+def manifest(out: Path) -> dict[str, Any] | None:
+    path = Path(out) / MANIFEST
+    return json.loads(path.read_text()) if path.exists() else None
+
+
 def _files(out: Path) -> list[Path]:
     return sorted(folder(out).glob("*.parquet"))
 

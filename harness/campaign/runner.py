@@ -490,6 +490,7 @@ def run_campaign(what: Spec | Sequence[RunConfig | dict[str, Any]], backend: str
     (out / _MARKER).write_text(token)
     marker = [str((out / _MARKER).resolve()), token]
 
+    results.write_manifest(out, name, [t.run_id for t in tasks])
     done = results.finished(out)
     by_id: dict[str, dict[str, Any]] = {}
     todo: list[Task] = []
