@@ -297,7 +297,7 @@ class _Killer(threading.Thread):
 def _log_of(runs: list[dict], i: int, out: Path) -> Path:
     from harness.campaign.runner import plan
 
-    return Path(plan(runs, out)[1][i].config["out"])
+    return Path(plan(runs, out)[i].config["out"])
 
 
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc to find the worker")

@@ -114,17 +114,16 @@ _CHECKED = ("maneuver", "controller", "plant", "sensors", "estimator", "plant_ra
             "control_period_s", "delay_periods", "target_deg", "duration_s", "fault")
 
 
-def plan(what: Spec | Sequence[RunConfig | dict[str, Any]], out: Path
-         ) -> tuple[str, list[Task]]:
-    """The campaign's name and its tasks: fault tables written to ``<out>/faults/`` (named by
-    their content), identities computed, every run checked (:func:`harness.bridge.check_config`).
-    """
+def plan(what: Spec | Sequence[RunConfig | dict[str, Any]], out: Path,
+         name: str = "campaign") -> list[Task]:
+    """The campaign's tasks: fault tables written to ``<out>/faults/`` (named by their
+    content), identities computed, every run checked (:func:`harness.bridge.check_config`);
+    a run that cannot fly raises ``ValueError`` naming it and the bad value."""
     from harness.bridge import check_config
 
     if isinstance(what, Spec):
-        name, datas, params = what.name, what.configs(), what.params()
+        datas, params = what.configs(), what.params()
     else:
-        name = "campaign"
         datas = [_as_data(r) for r in what]
         params = _varied(datas)
     code = code_identity()
@@ -134,10 +133,10 @@ def plan(what: Spec | Sequence[RunConfig | dict[str, Any]], out: Path
         repeat = d.pop("repeat", 0)
         if isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 0:
             raise ValueError(f"run {i}: repeat = {repeat!r}; allowed: an integer >= 0")
-        if isinstance(d.get("fault"), dict):
-            d["fault"] = str(_write_fault(out, d["fault"]))
         d.pop("out", None)
         try:
+            if isinstance(d.get("fault"), dict):
+                d["fault"] = str(_write_fault(out, d["fault"]))
             cfg = config_from_data(d)
             key = json.dumps({k: d.get(k) for k in _CHECKED}, sort_keys=True, default=str)
             if key not in checked:
@@ -148,7 +147,7 @@ def plan(what: Spec | Sequence[RunConfig | dict[str, Any]], out: Path
             raise ValueError(f"campaign {name}: run {i} ({what_}): {e}") from None
         d["out"] = str(Path(out).resolve() / "runs" / f"{rid}.mcap")
         tasks.append(Task(i, rid, d, {k: results.cell(v) for k, v in p.items()}, repeat))
-    return name, tasks
+    return tasks
 
 
 def _write_fault(out: Path, table: dict[str, Any]) -> Path:
@@ -458,6 +457,14 @@ class CampaignResult:
                 f"{self.wall_s:.1f} s on {self.backend} x {self.workers}; {self.out}")
 
 
+class _NoBar:
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def set_postfix(self, *args: Any, **kwargs: Any) -> None:
+        pass
+
+
 def _postfix(rows: dict[str, dict[str, Any]]) -> dict[str, int]:
     vals = list(rows.values())
     return {"passed": sum(bool(r.get("passed")) for r in vals),
@@ -479,11 +486,10 @@ def run_campaign(what: Spec | Sequence[RunConfig | dict[str, Any]], backend: str
     from harness import progress as bars
 
     t0 = time.perf_counter()
-    spec_name = what.name if isinstance(what, Spec) else (name or "campaign")
-    out = Path(out) if out is not None else Path("logs/campaigns") / spec_name
+    name = what.name if isinstance(what, Spec) else (name or "campaign")
+    out = Path(out) if out is not None else Path("logs/campaigns") / name
     check_backend(backend, workers, address)
-    _, tasks = plan(what, out)
-    name = spec_name
+    tasks = plan(what, out, name)
     out.mkdir(parents=True, exist_ok=True)
     (out / "runs").mkdir(exist_ok=True)
     token = uuid.uuid4().hex
@@ -506,7 +512,9 @@ def run_campaign(what: Spec | Sequence[RunConfig | dict[str, Any]], backend: str
     queue = deque(todo)
     in_flight = 0
     try:
-        with bars.bar(len({t.run_id for t in tasks}), f"campaign {name}") as bar:
+        total = len({t.run_id for t in tasks})
+        with (bars.bar(total, f"campaign {name}") if progress
+              else contextlib.nullcontext(_NoBar())) as bar:
             bar.update(skipped)
             bar.set_postfix(_postfix(by_id))
             while queue or in_flight:
