@@ -151,6 +151,8 @@ def test_same_run_same_log_alone_after_others_and_in_a_pool(tmp_path):
     assert d[3] == d[4] == log_digest(pool.log(1))  # lmpc likewise
     assert d[5] != d[0] and d[1] != d[0]  # the digest sees a different run
     assert inline.rows[0]["run_id"] == pool.rows[0]["run_id"] != inline.rows[2]["run_id"]
+    by = summarise(inline.rows)["by"]["controller"]  # the report's side-by-side breakdown
+    assert (by["lqr"]["runs"], by["lmpc"]["runs"]) == (4, 2)
 
 
 # ------------------------------------------------------------- results, rerun, the report

@@ -7,6 +7,8 @@
 - per criterion of the maneuvers, its pass rate over the finished runs;
 - per tracked signal that steps, the 5th, 50th and 95th percentile and the worst of its first
   step's rise time, settling time and overshoot (and the compute time per control step);
+- per value of a categorical varied parameter (the controllers of a grid, say): its runs,
+  pass rate per criterion and median timing, side by side;
 - the worst runs: the finished runs farthest beyond a criterion's limit (relative to it),
   with their varied parameters and logs; then every failed run with its reason.
 
@@ -31,6 +33,7 @@ TIMING = (("rise_time_s", "rise time (10-90 %)", "s"), ("settling_time_s", "sett
           ("overshoot_pct", "overshoot", "%"))
 PERCENTILES = (5, 50, 95)
 N_WORST = 5
+MAX_GROUPS = 12  # a categorical parameter with at most this many values gets a breakdown
 
 
 def _values(rows: list[dict[str, Any]], key: str) -> np.ndarray:
@@ -105,15 +108,38 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     def worst_key(r: dict[str, Any]) -> float:
         return max((margin(r, c) for c in names), default=-math.inf)
 
+    groups = {}
+    for p in params(finished):
+        values = [r.get(f"param.{p}") for r in finished]
+        kinds = {str(v) for v in values}
+        if all(isinstance(v, str | bool) for v in values) and 1 < len(kinds) <= MAX_GROUPS:
+            groups[p] = {k: _group([r for r, v in zip(finished, values, strict=True)
+                                    if str(v) == k]) for k in sorted(kinds)}
     worst = sorted((r for r in finished if not r.get("passed")), key=worst_key, reverse=True)
     worst += sorted((r for r in finished if r.get("passed")), key=worst_key, reverse=True)
     return {
-        "counts": counts, "criteria": crit, "signals": sig,
+        "counts": counts, "criteria": crit, "signals": sig, "by": groups,
         "compute_median_ms": compute, "compute_p99_ms": compute_p99,
         "varied": params(rows),
         "worst": [_brief(r, names) for r in worst[:N_WORST]],
         "failed": [_brief(r, []) for r in rows if r.get("status") == "failed"],
     }
+
+
+def _group(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """One value of a categorical parameter (a controller, say): its runs, pass rates and
+    median timing."""
+    out: dict[str, Any] = {"runs": len(rows), "passed": sum(bool(r.get("passed")) for r in rows),
+                           "criteria": {}, "median": {}}
+    for c in criteria(rows):
+        have = [r[f"criterion.{c}.passed"] for r in rows
+                if r.get(f"criterion.{c}.passed") is not None]
+        out["criteria"][c] = sum(map(bool, have)) / len(have) if have else None
+    for sgn in signals(rows):
+        for k, _, _ in TIMING:
+            v = _values(rows, f"{sgn}.{k}")
+            out["median"][f"{sgn}.{k}"] = float(np.median(v)) if v.size else None
+    return out
 
 
 def _brief(r: dict[str, Any], names: list[str]) -> dict[str, Any]:
@@ -150,6 +176,14 @@ def print_summary(s: dict[str, Any], title: str = "") -> None:
         st = m["steady_state_error"]
         print(f"  {'|steady-state error|':22} {st['n']:4d}  {_f(st.get('p5'))} / "
               f"{_f(st.get('p50'))} / {_f(st.get('p95'))} / {_f(st.get('max'))} {st['unit']}")
+    for p, groups in s["by"].items():
+        print(f"by {p}:")
+        for value, g in groups.items():
+            rates = ", ".join(f"{c} {_pct(r)}" for c, r in g["criteria"].items())
+            med = ", ".join(f"{k.split('.')[0]} {_ABBR[k.split('.')[1]]} {_f(v)}"
+                            for k, v in g["median"].items())
+            print(f"  {value:12} {g['runs']:4d} runs, {g['passed']} passed every criterion"
+                  f"{'; ' + rates if rates else ''}{'; medians: ' + med if med else ''}")
     cm, cp = s["compute_median_ms"], s["compute_p99_ms"]
     if cm["n"]:
         print(f"compute per control step (bridge-timed): median of runs' medians "
@@ -168,8 +202,15 @@ def print_summary(s: dict[str, Any], title: str = "") -> None:
         print(f"  FAILED #{w['index']} {w['run_id']} {_params(w['params'])}: {w['reason']}")
 
 
+_ABBR = {"rise_time_s": "tr s", "settling_time_s": "ts s", "overshoot_pct": "OS %"}
+
+
+def _pct(rate: float | None) -> str:
+    return "-" if rate is None else f"{100 * rate:.0f} %"
+
+
 def _params(p: dict[str, Any]) -> str:
-    return "(" + ", ".join(f"{k}={_f(v, '.4g') if isinstance(v, float) else v}"
+    return "(" + ", ".join(f"{k}={_f(v, '.6g') if isinstance(v, float) else v}"
                            for k, v in p.items()) + ")" if p else "(base)"
 
 
