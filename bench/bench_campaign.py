@@ -19,7 +19,14 @@ run). Reported per contender, median and worst over the repeats:
 - ``speedup`` = bare(N) / contender(N), end to end (goal for W = 2 workers: >= 1.8x);
 - ``overhead`` = (W x per_run - bare per_run) / bare per_run: the worker time a backend
   spends per run beyond the run itself (goal: <= 5 %);
-- ``fixed`` s per campaign.
+- ``fixed`` s per campaign;
+- the same in CPU time (this process and its finished children, i.e. the local pool's
+  workers, start-up included; for Ray the workers' busy wall time from the rows), which a
+  machine shared with other work disturbs far less than wall time: ``cpu_per_run``,
+  ``cpu_overhead`` = (cpu_per_run - bare's) / bare's, ``cpu_fixed``, and the CPU of the
+  whole N-run campaign against bare's (``cpu_total_overhead``, start-up included);
+- the campaign's own work in the worker around each run (measuring, the row), from the rows'
+  ``timing.worker_s - timing.run_s``.
 
 Then runs per hour per controller (lqr, lmpc, nmpc with ``{"aero": "tables"}``): the whole
 10 s pull-up, ``--per-controller`` runs each, on the local pool of W workers, end to end.
@@ -37,6 +44,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import shutil
 import statistics
 import sys
@@ -66,6 +74,13 @@ def _time(fn) -> float:
     t0 = time.perf_counter()
     fn()
     return time.perf_counter() - t0
+
+
+def _cpu() -> float:
+    """CPU s of this process and of its finished children (the local pool's workers)."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(
+        resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def _bare(runs: list[dict], folder: Path) -> float:
@@ -136,20 +151,25 @@ def main() -> int:
         row: dict[str, dict[str, float]] = {}
         order = contenders if rep % 2 == 0 else [contenders[0], *reversed(contenders[1:])]
         for c in order:
-            t, in_run, in_worker = {}, 0.0, 0.0
+            t, cpu, in_run, in_worker = {}, {}, 0.0, 0.0
             for n in (n1, n2):
                 runs = _runs(n, args.duration, seed)
                 seed += n
                 folder = tmp / f"r{rep}-{c}-{n}"
+                c0 = _cpu()
                 if c == "bare":
                     t[n] = _bare(runs, folder)
                 else:
                     t[n], r_s, w_s = _campaign(runs, folder, c, 1 if c == "inline" else w)
                     in_run, in_worker = in_run + r_s, in_worker + w_s
+                # Ray's workers are not our children: their time is the rows' (wall, busy)
+                cpu[n] = _cpu() - c0 + (w_s if c == "ray" else 0.0)
                 shutil.rmtree(folder, ignore_errors=True)
             per_run = (t[n2] - t[n1]) / (n2 - n1)
+            cpu_per_run = (cpu[n2] - cpu[n1]) / (n2 - n1)
             row[c] = {"t_n1_s": t[n1], "t_n2_s": t[n2], "per_run_s": per_run,
-                      "fixed_s": t[n2] - n2 * per_run,
+                      "fixed_s": t[n2] - n2 * per_run, "cpu_n2_s": cpu[n2],
+                      "cpu_per_run_s": cpu_per_run, "cpu_fixed_s": cpu[n2] - n2 * cpu_per_run,
                       # the campaign's work in the worker around each run, share of the run
                       "worker_share": (in_worker - in_run) / in_run if in_run else 0.0,
                       "worker_ms_per_run": 1e3 * (in_worker - in_run) / (n1 + n2)}
@@ -158,17 +178,24 @@ def main() -> int:
             k = 1 if c in ("bare", "inline") else w
             r["speedup"] = bare["t_n2_s"] / r["t_n2_s"]
             r["overhead"] = (k * r["per_run_s"] - bare["per_run_s"]) / bare["per_run_s"]
+            r["cpu_overhead"] = (r["cpu_per_run_s"] - bare["cpu_per_run_s"]) / bare[
+                "cpu_per_run_s"]
+            # end to end, start-up included: the least noisy of these on a loaded machine
+            r["cpu_total_overhead"] = (r["cpu_n2_s"] - bare["cpu_n2_s"]) / bare["cpu_n2_s"]
         rows.append(row)
         print(f"  repeat {rep + 1}/{args.repeats}: " + "; ".join(
             f"{c} {r['t_n2_s']:.1f} s ({r['speedup']:.2f}x, {1e3 * r['per_run_s']:.0f} ms/run, "
-            f"fixed {r['fixed_s']:.1f} s)" for c, r in row.items()), flush=True)
+            f"fixed {r['fixed_s']:.1f} s; CPU {1e3 * r['cpu_per_run_s']:.0f} ms/run, fixed "
+            f"{r['cpu_fixed_s']:.1f} s)" for c, r in row.items()), flush=True)
 
     summary: dict = {"goals": {"speedup_min": 1.8, "overhead_max": 0.05}}
     for c in contenders:
         s = {}
         for key, worst in (("speedup", min), ("overhead", max), ("per_run_s", max),
                            ("fixed_s", max), ("t_n2_s", max), ("worker_share", max),
-                           ("worker_ms_per_run", max)):
+                           ("worker_ms_per_run", max), ("cpu_per_run_s", max),
+                           ("cpu_overhead", max), ("cpu_fixed_s", max),
+                           ("cpu_total_overhead", max)):
             vals = [r[c][key] for r in rows]
             s[key] = {"median": statistics.median(vals), "worst": worst(vals)}
         summary[c] = s
@@ -179,7 +206,13 @@ def main() -> int:
               f"(worst {s['speedup']['worst']:.2f}x)  per run {1e3 * s['per_run_s']['median']:.0f}"
               f" ms  overhead {100 * s['overhead']['median']:+.1f} % (worst "
               f"{100 * s['overhead']['worst']:+.1f} %)  fixed {s['fixed_s']['median']:.1f} s"
-              + (f"  worker-side {s['worker_ms_per_run']['median']:.1f} ms/run "
+              + f"; CPU per run {1e3 * s['cpu_per_run_s']['median']:.0f} ms, overhead "
+              f"{100 * s['cpu_overhead']['median']:+.1f} % (worst "
+              f"{100 * s['cpu_overhead']['worst']:+.1f} %), fixed "
+              f"{s['cpu_fixed_s']['median']:.1f} s; CPU of all {n2} runs "
+              f"{100 * s['cpu_total_overhead']['median']:+.1f} % (worst "
+              f"{100 * s['cpu_total_overhead']['worst']:+.1f} %)"
+              + (f"; worker-side {s['worker_ms_per_run']['median']:.1f} ms/run "
                  f"({100 * s['worker_share']['median']:.1f} % of the run)" if c != "bare"
                  else ""))
 
@@ -228,12 +261,16 @@ def main() -> int:
         f"{result['machine']['loadavg_after'][0]:.2f} on {os.cpu_count()} CPUs. Goals: "
         "speed-up >= 1.8x, overhead <= 5 %.", "",
         "| contender | wall s (N runs) | speed-up median / worst | per run ms | overhead median "
-        "/ worst | fixed s | campaign work in the worker per run |",
-        "|---|---|---|---|---|---|---|",
+        "/ worst | fixed s | CPU per run ms | CPU overhead median / worst | CPU fixed s | "
+        "CPU of all N runs vs bare | campaign work in the worker per run |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
         *(f"| {c} | {s['t_n2_s']['median']:.1f} | {s['speedup']['median']:.2f} / "
           f"{s['speedup']['worst']:.2f} | {1e3 * s['per_run_s']['median']:.0f} | "
           f"{100 * s['overhead']['median']:+.1f} % / {100 * s['overhead']['worst']:+.1f} % | "
-          f"{s['fixed_s']['median']:.1f} | "
+          f"{s['fixed_s']['median']:.1f} | {1e3 * s['cpu_per_run_s']['median']:.0f} | "
+          f"{100 * s['cpu_overhead']['median']:+.1f} % / "
+          f"{100 * s['cpu_overhead']['worst']:+.1f} % | {s['cpu_fixed_s']['median']:.1f} | "
+          f"{100 * s['cpu_total_overhead']['median']:+.1f} % | "
           f"{s['worker_ms_per_run']['median']:.1f} ms ({100 * s['worker_share']['median']:.1f} %)"
           " |" for c, s in ((c, summary[c]) for c in contenders)),
         "", *(f"- {name}: {p['runs_per_hour']:.0f} runs/h (10 s pull-up, local pool of {w})"
