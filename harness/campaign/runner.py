@@ -31,10 +31,11 @@ What it promises:
   inherited), and nothing in a process changes the next run's numbers, so a run's log is the
   same bar its wall-clock fields on every backend (``tests/test_campaign.py`` checks).
 
-Backends: ``inline`` (this process, one run after another), ``local`` (the default: a pool of
-``workers`` processes, default one per CPU), ``ray`` (Ray tasks, one CPU each; ``address``
-joins a running cluster, else a local one starts for the campaign; on a cluster whose workers
-do not share ``out``'s filesystem the logs come back with the results).
+Backends (:mod:`harness.campaign.backends`): ``inline`` (this process, one run after another),
+``local`` (the default: a pool of ``workers`` processes, default one per CPU), ``ray`` (Ray
+tasks, one CPU each; ``address`` joins a running cluster, else a local one starts for the
+campaign; on a cluster whose workers do not share ``out``'s filesystem the logs come back
+with the results). Each runs :func:`harness.campaign.worker.fly` per run.
 """
 
 from __future__ import annotations
@@ -42,25 +43,21 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import shutil
-import socket
-import tempfile
 import time
-import traceback
 import uuid
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from harness.bridge import RunConfig
 from harness.campaign import results
+from harness.campaign.backends import check_backend, make_backend
 from harness.campaign.identity import code_identity, config_data, config_from_data, run_id
 from harness.campaign.spec import Spec, fault_toml
 
-BACKENDS = ("inline", "local", "ray")
 #: A run is flown at most this often: once, and once more after it raised or its worker died.
 MAX_ATTEMPTS = 2
 _MARKER = ".campaign-token"  # in <out>: a worker that reads it shares the driver's disk
@@ -163,265 +160,6 @@ def _write_fault(out: Path, table: dict[str, Any]) -> Path:
         tmp.write_text(text)
         os.replace(tmp, path)
     return path
-
-
-# ------------------------------------------------------------------------ one run, anywhere
-def fly(payload: dict[str, Any]) -> dict[str, Any]:
-    """Fly one run and measure it from its log; what every backend's worker calls.
-
-    Never raises (but KeyboardInterrupt): returns ``{"ok": True, "row": ..., "log": bytes or
-    None}`` or ``{"ok": False, "reason": ...}``. The log is written where the task says when
-    this process sees the driver's disk (the campaign's token file), else in a temporary
-    folder and returned as bytes for the driver to write.
-    """
-    tmp = None
-    worker = f"{socket.gethostname()}:{os.getpid()}"
-    t0 = time.perf_counter()
-    try:
-        cfg = config_from_data(payload["config"])
-        marker, token = payload.get("marker") or (None, None)
-        shared = marker is None or _reads(marker) == token
-        if not shared:
-            tmp = Path(tempfile.mkdtemp(prefix="viper-campaign-"))
-            cfg = replace(cfg, out=tmp / Path(cfg.out).name)
-        Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
-        from harness.bridge import run
-        from harness.log import read_metadata, run_data
-
-        rec = _Recorder()
-        t1 = time.perf_counter()
-        res = run(cfg, extra_sinks=[rec])
-        t2 = time.perf_counter()
-        data = run_data(rec.records(), read_metadata(res.log_path), str(res.log_path))
-        row = results.measure(data, res.plant_steps, res.control_steps, res.wall_s)
-        log = None if shared else Path(res.log_path).read_bytes()
-        row["timing.run_s"] = t2 - t1  # bridge.run: design, trim, flight, log
-        row["timing.worker_s"] = time.perf_counter() - t0  # and the campaign's work around it
-        return {"ok": True, "row": row, "log": log, "worker": worker}
-    except Exception as e:  # a run that raises is the campaign's to retry, not ours
-        last = traceback.extract_tb(e.__traceback__)[-1:] if e.__traceback__ else []
-        where = f" ({Path(last[0].filename).name}:{last[0].lineno})" if last else ""
-        return {"ok": False, "reason": f"{type(e).__name__}: {e}{where}", "worker": worker}
-    finally:
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
-
-
-class _Recorder:
-    """A sink that keeps each record as the log encodes it, so the run's metrics come from
-    the bytes the log holds without parsing the MCAP file back (~50 ms a 10 s run)."""
-
-    def __init__(self) -> None:
-        from harness.log import encode
-
-        self._encode = encode
-        self._items: list[tuple[str, float, bytes]] = []
-
-    def write(self, topic: str, t_s: float, msg: dict) -> None:
-        self._items.append((topic, t_s, self._encode(msg)))
-
-    def close(self, outcome: dict) -> None:
-        pass
-
-    def records(self):  # -> Iterator[tuple[str, float, dict]], as harness.log.iter_records
-        from harness.log import decode
-
-        # the log's order: by time, ties in the order written (a stable sort)
-        for topic, t_s, data in sorted(self._items, key=lambda item: item[1]):
-            yield topic, t_s, decode(data)
-
-
-def _reads(path: str) -> str | None:
-    try:
-        return Path(path).read_text()
-    except OSError:
-        return None
-
-
-# -------------------------------------------------------------------------------- backends
-class InlineBackend:
-    """This process, one run after another."""
-
-    name = "inline"
-
-    def __init__(self, workers: int | None = None, address: str | None = None) -> None:
-        self.capacity = 1
-        self._queue: deque[tuple[Task, dict]] = deque()
-
-    def submit(self, task: Task, payload: dict) -> None:
-        self._queue.append((task, payload))
-
-    def next(self) -> tuple[Task, dict]:
-        task, payload = self._queue.popleft()
-        return task, fly(payload)
-
-    def close(self) -> None:
-        self._queue.clear()
-
-
-def _die_with_parent() -> None:
-    """Linux: this process gets SIGKILL when the driver dies, so no run outlives it."""
-    try:
-        import ctypes
-        import signal
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
-def _worker_main(conn) -> None:  # runs in a spawned process
-    _die_with_parent()
-    while True:
-        try:
-            payload = conn.recv()
-        except (EOFError, OSError):
-            return
-        if payload is None:
-            return
-        conn.send(fly(payload))
-
-
-@dataclass
-class _Worker:
-    process: Any
-    conn: Any
-    task: Task | None = None
-
-
-class LocalBackend:
-    """A pool of ``workers`` processes (``spawn``: fresh interpreters), one run each at a
-    time. A worker that dies is replaced; the driver learns which run it was flying."""
-
-    name = "local"
-
-    def __init__(self, workers: int | None = None, address: str | None = None) -> None:
-        import multiprocessing as mp
-
-        self._ctx = mp.get_context("spawn")
-        self.capacity = max(1, workers or os.cpu_count() or 1)
-        self._workers = [self._start() for _ in range(self.capacity)]
-        self._payloads: dict[int, dict] = {}
-
-    def _start(self) -> _Worker:
-        parent, child = self._ctx.Pipe()
-        p = self._ctx.Process(target=_worker_main, args=(child,), daemon=True,
-                              name="viper-campaign-worker")
-        p.start()
-        child.close()
-        return _Worker(p, parent)
-
-    def pids(self) -> list[int]:
-        return [w.process.pid for w in self._workers]
-
-    def submit(self, task: Task, payload: dict) -> None:
-        w = next(w for w in self._workers if w.task is None)
-        w.task = task
-        w.conn.send(payload)
-
-    def next(self) -> tuple[Task, dict]:
-        from multiprocessing.connection import wait
-
-        busy = [w for w in self._workers if w.task is not None]
-        by_handle: dict[Any, _Worker] = {}
-        for w in busy:
-            by_handle[w.conn] = w
-            by_handle[w.process.sentinel] = w
-        ready = wait(list(by_handle))
-        w = by_handle[ready[0]]
-        task = w.task
-        w.task = None
-        if w.conn in ready or w.conn.poll():
-            try:
-                return task, w.conn.recv()
-            except (EOFError, OSError):
-                pass
-        w.process.join(5)
-        code = w.process.exitcode
-        how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
-        reason = f"worker {w.process.pid} died ({how})"
-        self._workers[self._workers.index(w)] = self._start()
-        return task, {"ok": False, "reason": reason, "died": True}
-
-    def close(self) -> None:
-        for w in self._workers:
-            with contextlib.suppress(OSError, ValueError):
-                w.conn.send(None)
-        deadline = time.monotonic() + 5.0
-        for w in self._workers:
-            w.process.join(max(0.0, deadline - time.monotonic()))
-            if w.process.is_alive():
-                w.process.kill()
-                w.process.join(1.0)
-            w.conn.close()
-
-
-class RayBackend:
-    """Ray tasks of one CPU each; ``address`` joins a cluster ("auto", "HOST:PORT"), else a
-    local one starts (``workers`` CPUs) and stops with the campaign."""
-
-    name = "ray"
-
-    def __init__(self, workers: int | None = None, address: str | None = None) -> None:
-        try:
-            import ray
-        except ImportError:
-            raise ValueError("the ray backend needs Ray: pip install -e '.[ray]'") from None
-        self._ray = ray
-        self._owner = not ray.is_initialized()
-        if self._owner:
-            env = {"env_vars": {"OPENBLAS_NUM_THREADS": "1"}}
-            try:
-                if address:
-                    ray.init(address=address, runtime_env=env, log_to_driver=False)
-                else:  # "local": a new instance, never one someone else runs here
-                    ray.init(address="local", num_cpus=workers or os.cpu_count(),
-                             include_dashboard=False, runtime_env=env, log_to_driver=False)
-            except (ConnectionError, RuntimeError, ValueError) as e:
-                raise ValueError(f"cannot start or join Ray at {address or 'a local cluster'}: "
-                                 f"{str(e).splitlines()[0] if str(e) else type(e).__name__}"
-                                 ) from None
-        cpus = int(ray.cluster_resources().get("CPU", 1))
-        self.capacity = max(1, min(workers, cpus) if workers else cpus)
-        self._fly = ray.remote(num_cpus=1, max_retries=0)(fly)
-        self._refs: dict[Any, Task] = {}
-
-    def submit(self, task: Task, payload: dict) -> None:
-        self._refs[self._fly.remote(payload)] = task
-
-    def next(self) -> tuple[Task, dict]:
-        ready, _ = self._ray.wait(list(self._refs), num_returns=1)
-        task = self._refs.pop(ready[0])
-        try:
-            return task, self._ray.get(ready[0])
-        except self._ray.exceptions.RayError as e:  # the worker process died
-            first = str(e).strip().splitlines()[0] if str(e).strip() else ""
-            return task, {"ok": False, "died": True,
-                          "reason": f"worker died ({type(e).__name__}: {first})"}
-
-    def close(self) -> None:
-        for ref in self._refs:
-            self._ray.cancel(ref, force=True)
-        self._refs.clear()
-        if self._owner:
-            self._ray.shutdown()
-
-
-def check_backend(name: str, workers: int | None, address: str | None) -> None:
-    """Refuse a backend, worker count or address that cannot work, naming it."""
-    if name not in BACKENDS:
-        raise ValueError(f"unknown backend {name!r}; allowed: {', '.join(BACKENDS)}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                or workers < 1):
-        raise ValueError(f"workers = {workers!r}; allowed: an integer >= 1")
-    if address and name != "ray":
-        raise ValueError(f"an address ({address}) is for the ray backend; got {name!r}")
-
-
-def make_backend(name: str, workers: int | None, address: str | None):
-    check_backend(name, workers, address)
-    return {"inline": InlineBackend, "local": LocalBackend, "ray": RayBackend}[name](
-        workers, address)
 
 
 # ----------------------------------------------------------------------------------- driver
