@@ -189,7 +189,8 @@ class CampaignResult:
 
     def summary(self) -> str:
         finished = [r for r in self.rows if r.get("status") in results.DONE]
-        return (f"campaign {self.name}: {len(self.rows)} runs: {self.flown} flown, "
+        title = self.name if self.name.startswith("campaign") else f"campaign {self.name}"
+        return (f"{title}: {len(self.rows)} runs: {self.flown} flown, "
                 f"{self.skipped} skipped (done before), {self.failed} failed; "
                 f"{self.passed} of {len(finished)} finished passed every criterion; "
                 f"{self.wall_s:.1f} s on {self.backend} x {self.workers}; {self.out}")
@@ -251,7 +252,8 @@ def run_campaign(what: Spec | Sequence[RunConfig | dict[str, Any]], backend: str
     in_flight = 0
     try:
         total = len({t.run_id for t in tasks})
-        with (bars.bar(total, f"campaign {name}") if progress
+        desc = name if name.startswith("campaign") else f"campaign {name}"
+        with (bars.bar(total, desc) if progress
               else contextlib.nullcontext(_NoBar())) as bar:
             bar.update(skipped)
             bar.set_postfix(_postfix(by_id))
