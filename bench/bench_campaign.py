@@ -26,7 +26,9 @@ run). Reported per contender, median and worst over the repeats:
   ``cpu_overhead`` = (cpu_per_run - bare's) / bare's, ``cpu_fixed``, and the CPU of the
   whole N-run campaign against bare's (``cpu_total_overhead``, start-up included);
 - the campaign's own work in the worker around each run (measuring, the row), from the rows'
-  ``timing.worker_s - timing.run_s``.
+  ``timing.worker_s - timing.run_s``, and a run's own CPU where it flew (the rows'
+  ``timing.run_cpu_s``; bare: this process's), which says whether a run costs more in a
+  worker than in one long-lived process (a worker's first run pays its first-call costs).
 
 Then runs per hour per controller (lqr, lmpc, nmpc with ``{"aero": "tables"}``): the whole
 10 s pull-up, ``--per-controller`` runs each, on the local pool of W workers, end to end.
@@ -83,20 +85,24 @@ def _cpu() -> float:
     return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def _bare(runs: list[dict], folder: Path) -> float:
+def _bare(runs: list[dict], folder: Path, run_cpu: list[float]) -> float:
+    """Wall s of the runs one after another; each run's CPU s appended to ``run_cpu``."""
     folder.mkdir(parents=True, exist_ok=True)
 
     def go() -> None:
         for i, r in enumerate(runs):
+            c0 = time.process_time()
             res = run(config_from_data({**r, "out": str(folder / f"{i}.mcap")}))
+            run_cpu.append(time.process_time() - c0)
             assert res.status == "ok", res.reason
 
     return _time(go)
 
 
-def _campaign(runs: list[dict], folder: Path, backend: str, workers: int
-              ) -> tuple[float, float, float]:
-    """Wall s of the campaign; the rows' summed ``timing.run_s`` and ``timing.worker_s``."""
+def _campaign(runs: list[dict], folder: Path, backend: str, workers: int,
+              run_cpu: list[float]) -> tuple[float, float, float]:
+    """Wall s of the campaign; the rows' summed ``timing.run_s`` and ``timing.worker_s``;
+    each run's CPU s in its worker appended to ``run_cpu``."""
     rows = []
 
     def go() -> None:
@@ -105,6 +111,7 @@ def _campaign(runs: list[dict], folder: Path, backend: str, workers: int
         rows.extend(res.rows)
 
     t = _time(go)
+    run_cpu.extend(r["timing.run_cpu_s"] for r in rows)
     return t, sum(r["timing.run_s"] for r in rows), sum(r["timing.worker_s"] for r in rows)
 
 
@@ -151,16 +158,17 @@ def main() -> int:
         row: dict[str, dict[str, float]] = {}
         order = contenders if rep % 2 == 0 else [contenders[0], *reversed(contenders[1:])]
         for c in order:
-            t, cpu, in_run, in_worker = {}, {}, 0.0, 0.0
+            t, cpu, in_run, in_worker, run_cpu = {}, {}, 0.0, 0.0, []
             for n in (n1, n2):
                 runs = _runs(n, args.duration, seed)
                 seed += n
                 folder = tmp / f"r{rep}-{c}-{n}"
                 c0 = _cpu()
                 if c == "bare":
-                    t[n] = _bare(runs, folder)
+                    t[n] = _bare(runs, folder, run_cpu)
                 else:
-                    t[n], r_s, w_s = _campaign(runs, folder, c, 1 if c == "inline" else w)
+                    t[n], r_s, w_s = _campaign(runs, folder, c, 1 if c == "inline" else w,
+                                               run_cpu)
                     in_run, in_worker = in_run + r_s, in_worker + w_s
                 # Ray's workers are not our children: their time is the rows' (wall, busy)
                 cpu[n] = _cpu() - c0 + (w_s if c == "ray" else 0.0)
@@ -172,7 +180,9 @@ def main() -> int:
                       "cpu_per_run_s": cpu_per_run, "cpu_fixed_s": cpu[n2] - n2 * cpu_per_run,
                       # the campaign's work in the worker around each run, share of the run
                       "worker_share": (in_worker - in_run) / in_run if in_run else 0.0,
-                      "worker_ms_per_run": 1e3 * (in_worker - in_run) / (n1 + n2)}
+                      "worker_ms_per_run": 1e3 * (in_worker - in_run) / (n1 + n2),
+                      # one run's own CPU where it flew (a worker's first is its warm-up)
+                      "run_cpu_median_s": statistics.median(run_cpu)}
         bare = row["bare"]
         for c, r in row.items():
             k = 1 if c in ("bare", "inline") else w
@@ -195,7 +205,7 @@ def main() -> int:
                            ("fixed_s", max), ("t_n2_s", max), ("worker_share", max),
                            ("worker_ms_per_run", max), ("cpu_per_run_s", max),
                            ("cpu_overhead", max), ("cpu_fixed_s", max),
-                           ("cpu_total_overhead", max)):
+                           ("cpu_total_overhead", max), ("run_cpu_median_s", max)):
             vals = [r[c][key] for r in rows]
             s[key] = {"median": statistics.median(vals), "worst": worst(vals)}
         summary[c] = s
@@ -212,6 +222,8 @@ def main() -> int:
               f"{s['cpu_fixed_s']['median']:.1f} s; CPU of all {n2} runs "
               f"{100 * s['cpu_total_overhead']['median']:+.1f} % (worst "
               f"{100 * s['cpu_total_overhead']['worst']:+.1f} %)"
+              + f"; a run's own CPU where it flew: median "
+              f"{1e3 * s['run_cpu_median_s']['median']:.0f} ms"
               + (f"; worker-side {s['worker_ms_per_run']['median']:.1f} ms/run "
                  f"({100 * s['worker_share']['median']:.1f} % of the run)" if c != "bare"
                  else ""))

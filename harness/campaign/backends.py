@@ -50,8 +50,12 @@ def _die_with_parent() -> None:
         pass
 
 
+_READY = "ready"  # a worker's first message: it started (imports done) and takes runs
+
+
 def _worker_main(conn) -> None:  # runs in a spawned process
     _die_with_parent()
+    conn.send(_READY)
     while True:
         try:
             payload = conn.recv()
@@ -67,6 +71,7 @@ class _Worker:
     process: Any
     conn: Any
     task: Any = None
+    started: bool = False  # it sent _READY
 
 
 class LocalBackend:
@@ -81,7 +86,6 @@ class LocalBackend:
         self._ctx = mp.get_context("spawn")
         self.capacity = max(1, workers or os.cpu_count() or 1)
         self._workers = [self._start() for _ in range(self.capacity)]
-        self._payloads: dict[int, dict] = {}
 
     def _start(self) -> _Worker:
         parent, child = self._ctx.Pipe()
@@ -102,26 +106,37 @@ class LocalBackend:
     def next(self) -> tuple[Any, dict]:
         from multiprocessing.connection import wait
 
-        busy = [w for w in self._workers if w.task is not None]
-        by_handle: dict[Any, _Worker] = {}
-        for w in busy:
-            by_handle[w.conn] = w
-            by_handle[w.process.sentinel] = w
-        ready = wait(list(by_handle))
-        w = by_handle[ready[0]]
-        task = w.task
-        w.task = None
-        if w.conn in ready or w.conn.poll():
-            try:
-                return task, w.conn.recv()
-            except (EOFError, OSError):
-                pass
-        w.process.join(5)
-        code = w.process.exitcode
-        how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
-        reason = f"worker {w.process.pid} died ({how})"
-        self._workers[self._workers.index(w)] = self._start()
-        return task, {"ok": False, "reason": reason, "died": True}
+        while True:
+            by_handle: dict[Any, _Worker] = {}
+            for w in self._workers:
+                if w.task is not None:
+                    by_handle[w.conn] = w
+                    by_handle[w.process.sentinel] = w
+            ready = wait(list(by_handle))
+            w = by_handle[ready[0]]
+            if w.conn in ready or w.conn.poll():
+                try:
+                    msg = w.conn.recv()
+                except (EOFError, OSError):
+                    msg = None
+                if msg == _READY:
+                    w.started = True
+                    continue
+                if msg is not None:
+                    task, w.task = w.task, None
+                    return task, msg
+            w.process.join(5)
+            code = w.process.exitcode
+            how = f"signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+            if not w.started:  # it never took a run: every worker would fail alike
+                raise ValueError(
+                    f"the local pool's worker could not start ({how}; its error is above). "
+                    "A spawned worker imports the driver's __main__: run the campaign from a "
+                    "file, under `if __name__ == '__main__':`, or use backend='inline'")
+            task, w.task = w.task, None
+            self._workers[self._workers.index(w)] = self._start()
+            return task, {"ok": False, "reason": f"worker {w.process.pid} died ({how})",
+                          "died": True}
 
     def close(self) -> None:
         for w in self._workers:

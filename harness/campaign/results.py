@@ -23,7 +23,8 @@ Columns (a dot separates a group from its member):
 - compute, timed by the bridge: ``compute.median_ms``, ``.p95_ms``, ``.p99_ms``, ``.max_ms``
   per control step, ``estimator.median_ms``; ``plant_steps``, ``control_steps``, ``wall_s``;
 - ``timing.run_s`` (the worker's wall time in ``harness.bridge.run``: design, trim, flight,
-  log) and ``timing.worker_s`` (with the campaign's work around it: measuring, the row);
+  log; ``timing.run_cpu_s`` the same in its CPU time) and ``timing.worker_s`` (with the
+  campaign's work around it: measuring, the row);
 - ``events`` (count per kind) and ``metrics`` (all of :func:`harness.metrics.run_metrics`),
   as JSON text.
 """

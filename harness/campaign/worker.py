@@ -39,13 +39,14 @@ def fly(payload: dict[str, Any]) -> dict[str, Any]:
         from harness.log import read_metadata, run_data
 
         rec = _Recorder()
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         res = run(cfg, extra_sinks=[rec])
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         data = run_data(rec.records(), read_metadata(res.log_path), str(res.log_path))
         row = results.measure(data, res.plant_steps, res.control_steps, res.wall_s)
         log = None if shared else Path(res.log_path).read_bytes()
         row["timing.run_s"] = t2 - t1  # bridge.run: design, trim, flight, log
+        row["timing.run_cpu_s"] = c2 - c1  # the same in this process's CPU time
         row["timing.worker_s"] = time.perf_counter() - t0  # and the campaign's work around it
         return {"ok": True, "row": row, "log": log, "worker": worker}
     except Exception as e:  # a run that raises is the campaign's to retry, not ours
