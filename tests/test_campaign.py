@@ -324,6 +324,18 @@ def test_a_killed_worker_and_a_run_that_raises_are_retried_once_then_failed(tmp_
     assert again.rows[0]["status"] == "ok"
 
 
+def test_a_pool_whose_workers_cannot_start_says_so_once(tmp_path):
+    """A driver read from stdin: spawned workers cannot import its __main__ and die before
+    they take a run. One clear error, not every run "failed" twice."""
+    script = f"from harness.campaign import run_campaign\nrun_campaign([{SHORT!r}], " \
+             f"backend='local', workers=1, out={str(tmp_path / 'c')!r}, progress=False)\n"
+    res = subprocess.run([sys.executable, "-"], input=script, capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode != 0
+    assert "the local pool's worker could not start (exit code 1" in res.stderr
+    assert not (tmp_path / "c" / "results").exists()
+
+
 # ---------------------------------------------------------------------------------------- Ray
 def _free_port() -> int:
     with socket.socket() as s:
