@@ -150,7 +150,7 @@ def main() -> int:
           f"scratch {tmp}", flush=True)
     if ray_start_s is not None:
         print(f"  local Ray cluster of {w} CPUs started in {ray_start_s:.1f} s")
-    _bare(_runs(1, args.duration, 0), tmp / "warmup")  # imports, first-call costs
+    _bare(_runs(1, args.duration, 0), tmp / "warmup", [])  # imports, first-call costs
 
     rows = []
     seed = 1000
