@@ -12,8 +12,8 @@ def shipped(folder: Path) -> list[str]:
     return sorted(p.stem for p in folder.glob("*.toml"))
 
 
-def read_toml(name_or_path: str, folder: Path, kind: str) -> tuple[dict, str]:
-    """The parsed table and its path: ``name_or_path`` is a shipped name or a ``.toml`` path.
+def find_toml(name_or_path: str, folder: Path, kind: str) -> Path:
+    """The file ``name_or_path`` names: a shipped one in ``folder`` by name, or a ``.toml`` path.
 
     Errors name the value and what is allowed; ``kind`` ("maneuver", "fault") words them.
     """
@@ -27,6 +27,13 @@ def read_toml(name_or_path: str, folder: Path, kind: str) -> tuple[dict, str]:
         raise ValueError(f"{kind} file {str(path)!r} does not exist")
     elif not path.is_file():
         raise ValueError(f"{kind} file {str(path)!r} is not a file (a folder?)")
+    return path
+
+
+def read_toml(name_or_path: str, folder: Path, kind: str) -> tuple[dict, str]:
+    """The parsed table and its path: ``name_or_path`` is a shipped name or a ``.toml`` path
+    (:func:`find_toml`)."""
+    path = find_toml(name_or_path, folder, kind)
     try:
         return tomllib.loads(path.read_text(encoding="utf-8")), str(path)
     except tomllib.TOMLDecodeError as e:
