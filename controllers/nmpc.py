@@ -263,7 +263,7 @@ class Nmpc:
         dchan = opts.disturbances
         self._d_offset = np.array([[[scen[b].disturbance.get(c, 0.0) for c in dchan]
                                     for b in row] for row in br])  # (L, N, nd)
-        self._f = f.fn
+        self._f = tgt.buffered_f(f.fn)
         self._weights()
         C, D = _rate_rows()
         shape = Shape(N, N_XI, N_U, C, D)

@@ -116,7 +116,7 @@ def build(aero: str = "nn", channels: tuple[G, ...] = (G.ALPHA, G.BETA, G.P, G.Q
     # continuous dynamics and their Jacobian (the target calculation's and lin's)
     zc, pc, thr = sym("z", N_G), sym("pos", actuators.N_ACT), sym("throttle")
     zdot = f16.f_gravity(zc, ca.vertcat(thr, pc)) + ca.mtimes(bd, d)
-    jac = ca.jacobian(zdot, ca.vertcat(zc, pc, thr))
+    jac = ca.densify(ca.jacobian(zdot, ca.vertcat(zc, pc, thr)))
     f = ca.Function("nmpc_f", [zc, pc, thr, d], [zdot, jac], ["z", "pos", "throttle", "d"],
                     ["zdot", "jac"])
 

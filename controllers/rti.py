@@ -296,15 +296,19 @@ class CondensedQp:
         xbar = np.stack([p.xbar for p in probs])
         ubar = np.stack([p.ubar for p in probs])
         gaps = np.stack([p.gaps for p in probs])
-        c = np.empty((L, N + 1, nx))
+        # c: the states' response to the plan's own inputs and gaps, G: to the block values
+        drive = gaps - (B @ ubar[..., None])[..., 0]  # (L, N, nx)
+        c = np.empty((L, N + 1, nx, 1))
         G = np.zeros((L, N + 1, nx, nvl))
-        c[:, 0] = np.stack([p.x0 for p in probs]) - xbar[:, 0]
+        c[:, 0, :, 0] = np.stack([p.x0 for p in probs]) - xbar[:, 0]
         for k in range(N):
-            c[:, k + 1] = (np.einsum("lij,lj->li", A[:, k], c[:, k])
-                           - np.einsum("lij,lj->li", B[:, k], ubar[:, k]) + gaps[:, k])
-            G[:, k + 1] = A[:, k] @ G[:, k]
+            Ak = A[:, k]
+            np.matmul(Ak, c[:, k], out=c[:, k + 1])
+            c[:, k + 1, :, 0] += drive[:, k]
+            np.matmul(Ak, G[:, k], out=G[:, k + 1])
             b = self.block_of[k] * nu
             G[:, k + 1, :, b:b + nu] += B[:, k]
+        c = c[..., 0]
         p0 = probs[0]  # the cost and the limits are the same in every leaf
         Mx, Mu = p0.M[:, :nx], p0.M[:, nx:]
         e = (xbar + c) @ Mx.T - p0.goal  # (L, N+1, nr)

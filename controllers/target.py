@@ -49,7 +49,8 @@ def solve(f, z_now: np.ndarray, throttle: float, d: np.ndarray, alpha: float, be
           iters: int = 3, tol: float = 1e-7, vt_rate: float = 0.0) -> Target:
     """The quasi-steady target at the present Vt, h, Pa and pitch of ``z_now``.
 
-    ``f``: the prediction model's ``(z, pos, throttle, d) -> (zdot, jac)``; ``alpha, beta,
+    ``f``: the prediction model's ``(z, pos, throttle, d) -> (zdot, jac)`` returning numpy
+    arrays (zdot (N_G,), jac (N_G, N_G + 4)), e.g. :func:`buffered_f`; ``alpha, beta,
     phi``: the references (rad); ``lower, upper``: limits in force on the three surfaces;
     ``vt_rate``: the speed change (ft/s^2) the throttle is to give (0: hold the speed).
     """
@@ -70,20 +71,24 @@ def solve(f, z_now: np.ndarray, throttle: float, d: np.ndarray, alpha: float, be
     for k in range(1, iters + 1):  # noqa: B007 - k is reported
         z[[G.P, G.Q, G.R]] = v[:3]
         zdot, jac = f(z, v[3:], throttle, d)
-        zdot = np.asarray(zdot).ravel()
-        jac = np.asarray(jac)
         e = np.r_[zdot[_EQ_ROWS], c * v[0] + s * (v[1] * sp + v[2] * cp)]
         res = float(np.max(np.abs(e)))
         if res < tol:
             break
         J = np.vstack([jac[np.ix_(_EQ_ROWS, _UNKNOWN_COLS)], [c, s * sp, s * cp, 0, 0, 0]])
-        step = np.linalg.lstsq(J, -e, rcond=None)[0]
+        try:
+            step = np.linalg.solve(J, -e)
+        except np.linalg.LinAlgError:  # singular (a surface without effect): least squares
+            step = np.linalg.lstsq(J, -e, rcond=None)[0]
         v = v + step
         v[3:] = np.clip(v[3:], lower, upper)
         # speed: (Pa, throttle) with Vt_dot = Pa_dot = 0
         es = zdot[[G.VT, G.PA]] - [vt_rate, 0.0]
         Js = jac[np.ix_([G.VT, G.PA], [G.PA, N_G + 3])]
-        ds = np.linalg.lstsq(Js, -es, rcond=None)[0]
+        try:
+            ds = np.linalg.solve(Js, -es)
+        except np.linalg.LinAlgError:
+            ds = np.linalg.lstsq(Js, -es, rcond=None)[0]
         z[G.PA] = float(np.clip(z[G.PA] + ds[0], 0.0, 100.0))
         throttle = float(np.clip(throttle + ds[1], 0.0, 1.0))
     z[[G.P, G.Q, G.R]] = v[:3]
@@ -95,3 +100,24 @@ def surface_limits(lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np
     idx = list(actuators.SURFACES)
     assert idx == [U.ELEVATOR, U.AILERON, U.RUDDER]
     return np.asarray(lower)[idx], np.asarray(upper)[idx]
+
+
+def buffered_f(fn):
+    """The prediction model's continuous ``f`` as :func:`solve` calls it: through a buffer
+    (numpy in and out, no conversions)."""
+    from controllers.codegen import Buffered
+
+    b = Buffered(fn)
+    z, pos, thr, d = (b.arg(n) for n in ("z", "pos", "throttle", "d"))
+    zdot, jac = b.out("zdot"), b.out("jac")
+    n = zdot.size
+
+    def f(zv, posv, throttle, dv):
+        z[:] = zv
+        pos[:] = posv
+        thr[0] = throttle
+        d[:] = dv
+        b()
+        return zdot.copy(), jac.reshape(-1, n).T.copy()
+
+    return f

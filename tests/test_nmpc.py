@@ -119,7 +119,7 @@ def test_the_target_is_an_equilibrium_of_the_disturbed_model():
     trim = JSBSimPlant(0.01).trim(500.0, 15000.0)
     z = to_gravity_form(trim.x)
     d = np.array([0.0, 0.0, 0.0, 0.2, 0.0])  # a pitching disturbance, rad/s^2
-    t = tgt.solve(pm.f, z, float(trim.u[U.THROTTLE]), d, 30 * DEG, 0.0, 0.0,
+    t = tgt.solve(tgt.buffered_f(pm.f), z, float(trim.u[U.THROTTLE]), d, 30 * DEG, 0.0, 0.0,
                   np.full(3, -0.5), np.full(3, 0.5), iters=8)
     zdot, _ = pm.f(t.z, t.pos, t.throttle, d)
     zdot = np.asarray(zdot).ravel()
