@@ -187,6 +187,13 @@ class CampaignResult:
         rel = self.rows[i].get("log")
         return None if not rel else self.out / rel
 
+    def data(self, i: int):  # -> harness.log.RunData | None
+        """Run ``i``'s log read back (:func:`harness.log.read_run`), or None if it failed."""
+        from harness.log import read_run
+
+        path = self.log(i)
+        return None if path is None else read_run(path)
+
     def summary(self) -> str:
         finished = [r for r in self.rows if r.get("status") in results.DONE]
         title = self.name if self.name.startswith("campaign") else f"campaign {self.name}"

@@ -28,7 +28,6 @@ from pathlib import Path
 import numpy as np
 
 from aircraft.states import DEG
-from harness.progress import progress
 
 #: The dissertation's Table 7.1 (its own model): (tr s, ts s, OS %).
 TABLE_7_1 = {"lmpc": (1.2, 2.2, 3.3), "nmpc": (1.0, 2.5, 8.0), "smpc": (0.1, 0.2, 0.0),
@@ -46,7 +45,6 @@ def cases(out: Path, controllers=CONTROLLERS, maneuvers=tuple(MANEUVERS), seed: 
     from harness import registry
     from harness.bridge import RunConfig
 
-    out_runs = out / "runs"
     todo = []
     for m in maneuvers:
         man = man_files.load(m)
@@ -58,32 +56,32 @@ def cases(out: Path, controllers=CONTROLLERS, maneuvers=tuple(MANEUVERS), seed: 
                 except ValueError:
                     continue  # the combination does not fit (e.g. lmpc on herbst)
                 cfg = RunConfig(maneuver=m, controller=c, sensors="full", estimator=est,
-                                fault=fault, seed=seed, **MANEUVERS[m],
-                                out=out_runs / f"{m}-{fname}-{c}.mcap")
+                                fault=fault, seed=seed, **MANEUVERS[m])
                 todo.append(({"maneuver": m, "fault": fname, "controller": c}, cfg))
     return todo
 
 
-def _fly(configs: list) -> list:
-    from harness.bridge import run
-    from harness.log import read_run
+def _fly(configs: list, out: Path, backend: str, workers: int | None) -> list:
+    """Every run as one campaign (logs in ``out/runs``; a rerun flies nothing twice):
+    (result row, log read back) per run, in order."""
+    from harness.campaign import run_campaign
 
-    out = []
-    for cfg in progress(configs, "compare"):
-        res = run(cfg)
-        out.append((res, read_run(res.log_path)))
-    return out
+    res = run_campaign(configs, backend=backend, workers=workers, out=out, name="compare")
+    return [(row, res.data(i)) for i, row in enumerate(res.rows)]
 
 
-def row_of(labels: dict, res, log, bound: dict | None) -> dict:
+def row_of(labels: dict, flown: dict, log, bound: dict | None) -> dict:
     from harness.metrics import run_metrics
 
+    if log is None:
+        return {**labels, "status": "failed", "criteria": f"FAILED to fly: "
+                f"{flown.get('reason', '')}", "violations": "-"}
     m = run_metrics(log)
     a = m.get("alpha") or {}
     sse = a.get("steady_state_error")
     ct = np.asarray(log.control.get("controller_time_s", []), float) * 1e3
     ct = ct[np.isfinite(ct)]
-    row = {**labels, "status": res.status,
+    row = {**labels, "status": flown["status"],
            "rise_time_s": a.get("rise_time_s"), "settling_time_s": a.get("settling_time_s"),
            "overshoot_pct": a.get("overshoot_pct"),
            "sse_deg": None if sse is None else sse / DEG,
@@ -92,7 +90,7 @@ def row_of(labels: dict, res, log, bound: dict | None) -> dict:
            "FAIL: " + ", ".join(k for k, c in m["criteria"].items() if not c["passed"]),
            "compute_median_ms": float(np.median(ct)) if ct.size else None,
            "compute_p99_ms": float(np.percentile(ct, 99)) if ct.size else None,
-           "log": str(res.log_path)}
+           "log": str(log.path)}
     tb = (bound or {}).get("rise_time_s")
     if tb and row["rise_time_s"] and labels["maneuver"] == "pullup":
         row["rise_vs_bound"] = row["rise_time_s"] / tb
@@ -100,12 +98,13 @@ def row_of(labels: dict, res, log, bound: dict | None) -> dict:
 
 
 def compare(out: Path, controllers=CONTROLLERS, maneuvers=tuple(MANEUVERS),
-            bound_json: Path | None = None, plots: bool = True) -> list[dict]:
+            bound_json: Path | None = None, plots: bool = True, backend: str = "local",
+            workers: int | None = None) -> list[dict]:
     out.mkdir(parents=True, exist_ok=True)
     bound = json.loads(Path(bound_json).read_text()) if bound_json else None
     todo = cases(out, controllers, maneuvers)
-    flown = _fly([c for _, c in todo])
-    rows = [row_of(lab, res, log, bound) for (lab, _), (res, log) in
+    flown = _fly([c for _, c in todo], out, backend, workers)
+    rows = [row_of(lab, row, log, bound) for (lab, _), (row, log) in
             zip(todo, flown, strict=True)]
     fields = ["maneuver", "fault", "controller", "status", "rise_time_s", "settling_time_s",
               "overshoot_pct", "sse_deg", "violations", "criteria", "compute_median_ms",
@@ -139,7 +138,7 @@ def compare(out: Path, controllers=CONTROLLERS, maneuvers=tuple(MANEUVERS),
         for m in maneuvers:
             for fname in FAULTS:
                 logs = [log for (lab, _), (_, log) in zip(todo, flown, strict=True)
-                        if lab["maneuver"] == m and lab["fault"] == fname]
+                        if lab["maneuver"] == m and lab["fault"] == fname and log is not None]
                 if logs:
                     run_figure(logs, out / f"{m}-{fname}.png")
     print("\n".join(md))
@@ -164,6 +163,9 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bound", type=Path, default=None,
                    help="a time-optimal bound's JSON (viper bound): rise times as ratios to it")
     p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--backend", default="local", choices=("inline", "local", "ray"),
+                   help="where the runs fly (harness.campaign; default local)")
+    p.add_argument("--workers", type=int, default=None, help="default: one per CPU")
     p.set_defaults(func=cmd_compare)
 
 
@@ -175,5 +177,6 @@ def cmd_compare(a: argparse.Namespace) -> int:
     if a.bound is not None and not a.bound.is_file():
         raise ValueError(f"--bound {str(a.bound)!r} is not a file; allowed: the JSON "
                          "`viper bound` writes")
-    compare(a.out, tuple(a.controllers), tuple(a.maneuvers), a.bound, plots=not a.no_plots)
+    compare(a.out, tuple(a.controllers), tuple(a.maneuvers), a.bound, plots=not a.no_plots,
+            backend=a.backend, workers=a.workers)
     return 0

@@ -30,7 +30,6 @@ import numpy as np
 
 from aircraft.states import DEG
 from harness.plots import pyplot, save_figure
-from harness.progress import progress
 
 #: The dissertation's NMPC on its own model (section 5.7).
 DISSERTATION_NMPC = {"rise_time_s": 1.0, "settling_time_s": 2.5, "overshoot_pct": 8.0}
@@ -39,19 +38,17 @@ OFFSETS = {"alpha_deg": 3.0, "beta_deg": 3.0, "phi_deg": 10.0, "p_dps": 10.0, "q
            "r_dps": 10.0, "vt_fps": 20.0}
 
 
-def _fly(configs: list, desc: str) -> list:
-    """Fly every RunConfig; the logs read back, in order (aborted runs included)."""
-    from harness.bridge import run
-    from harness.log import read_run
+def _fly(configs: list, out: Path, name: str, backend: str = "local",
+         workers: int | None = None) -> list:
+    """Fly every RunConfig as one campaign (logs in ``out/runs``, a rerun flies nothing
+    twice); (its result row, its log read back) per run, in order."""
+    from harness.campaign import run_campaign
 
-    logs = []
-    for cfg in progress(configs, desc):
-        res = run(cfg)
-        logs.append((res, read_run(res.log_path)))
-    return logs
+    res = run_campaign(configs, backend=backend, workers=workers, out=out, name=name)
+    return [(row, res.data(i)) for i, row in enumerate(res.rows)]
 
 
-def flight_cases(out: Path) -> list[tuple[str, object]]:
+def flight_cases() -> list[tuple[str, object]]:
     """(label, RunConfig) of every flight of the table."""
     from harness.bridge import RunConfig
 
@@ -60,34 +57,34 @@ def flight_cases(out: Path) -> list[tuple[str, object]]:
         for sens in ("full", "alpha-psi"):
             cases.append((f"nmpc {sens} pullup {tgt:g}", RunConfig(
                 maneuver="pullup", controller="nmpc", sensors=sens, estimator="ukf",
-                target_deg=tgt, out=out / f"nmpc-{sens}-pullup{tgt:g}.mcap")))
+                target_deg=tgt)))
         for ctrl in ("lqr", "lmpc"):
             cases.append((f"{ctrl} full pullup {tgt:g}", RunConfig(
-                maneuver="pullup", controller=ctrl, sensors="full", target_deg=tgt,
-                out=out / f"{ctrl}-pullup{tgt:g}.mcap")))
+                maneuver="pullup", controller=ctrl, sensors="full", target_deg=tgt)))
     cases.append(("nmpc full herbst", RunConfig(maneuver="herbst", controller="nmpc",
-                                                sensors="full", estimator="ukf",
-                                                out=out / "nmpc-herbst.mcap")))
+                                                sensors="full", estimator="ukf")))
     for lim in ("reported", "detected"):
         cases.append((f"nmpc stall-heavy ({lim} limits) pullup 40", RunConfig(
             maneuver="pullup", controller="nmpc", sensors="full", estimator="ukf",
-            target_deg=40.0, fault="elevator-stall-heavy", controller_options={"limits": lim},
-            out=out / f"nmpc-stall-{lim}.mcap")))
+            target_deg=40.0, fault="elevator-stall-heavy", controller_options={"limits": lim})))
     return cases
 
 
-def flights(out: Path) -> list[dict]:
+def flights(out: Path, backend: str = "local", workers: int | None = None) -> list[dict]:
     from harness.metrics import run_metrics
 
     out.mkdir(parents=True, exist_ok=True)
-    cases = flight_cases(out)
+    cases = flight_cases()
     rows = []
-    for (label, _), (res, log) in zip(cases, _fly([c for _, c in cases], "flights"),
-                                      strict=True):
+    flown = _fly([c for _, c in cases], out, "nmpc-flights", backend, workers)
+    for (label, _), (row, log) in zip(cases, flown, strict=True):
+        if log is None:
+            rows.append({"case": label, "status": "failed", "log": ""})
+            continue
         m = run_metrics(log)
         a = m.get("alpha", {})
         sse = a.get("steady_state_error")
-        rows.append({"case": label, "status": res.status,
+        rows.append({"case": label, "status": row["status"],
                      "rise_time_s": a.get("rise_time_s"),
                      "settling_time_s": a.get("settling_time_s"),
                      "overshoot_pct": a.get("overshoot_pct"),
@@ -96,9 +93,11 @@ def flights(out: Path) -> list[dict]:
                      "criteria": "pass" if all(c["passed"] for c in m["criteria"].values())
                      else "FAIL",
                      "compute_median_ms": m["compute"]["solve_time_median_ms"],
-                     "log": str(res.log_path)})
+                     "log": str(out / row["log"])})
     with open(out / "flights.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w = csv.DictWriter(f, fieldnames=["case", "status", "rise_time_s", "settling_time_s",
+                                          "overshoot_pct", "sse_deg", "violations", "criteria",
+                                          "compute_median_ms", "log"], restval="")
         w.writeheader()
         w.writerows(rows)
     md = ["| case | tr s | ts s | OS % | sse deg | violations | criteria | compute ms |",
@@ -107,6 +106,9 @@ def flights(out: Path) -> list[dict]:
           f"{DISSERTATION_NMPC['settling_time_s']} | {DISSERTATION_NMPC['overshoot_pct']} | "
           "- | - | - | 21x slower than real time |"]
     for r in rows:
+        if r["status"] == "failed":
+            md.append(f"| {r['case']} (FAILED to fly) | - | - | - | - | - | - | - |")
+            continue
         md.append(f"| {r['case']}{'' if r['status'] == 'ok' else ' (ABORTED)'} | "
                   f"{_f(r['rise_time_s'])} | {_f(r['settling_time_s'])} | "
                   f"{_f(r['overshoot_pct'], 1)} | {_f(r['sse_deg'])} | {r['violations']} | "
@@ -122,7 +124,7 @@ def _f(v, nd: int = 2) -> str:
 
 
 def lyapunov(out: Path, runs: int = 20, seed: int = 0, options: dict | None = None,
-             plots: bool = True) -> dict:
+             plots: bool = True, backend: str = "local", workers: int | None = None) -> dict:
     from harness.bridge import RunConfig
 
     out.mkdir(parents=True, exist_ok=True)
@@ -133,9 +135,13 @@ def lyapunov(out: Path, runs: int = 20, seed: int = 0, options: dict | None = No
         starts.append(off)
         configs.append(RunConfig(maneuver="hold", controller="nmpc", sensors="truth",
                                  initial_offset=off, controller_options=dict(options or {}),
-                                 out=out / f"lyapunov-{i:03d}.mcap", seed=i))
+                                 seed=i))
     per_run, curves = [], []
-    for off, (res, log) in zip(starts, _fly(configs, "lyapunov"), strict=True):
+    for off, (row, log) in zip(starts, _fly(configs, out, "nmpc-lyapunov", backend, workers),
+                               strict=True):
+        if log is None:
+            per_run.append({"start": off, "status": "failed"})
+            continue
         t = np.asarray(log.control["t_s"], float)
         v = np.asarray([np.nan if c is None else c for c in log.control["cost"]], float)
         dv = np.diff(v)
@@ -145,7 +151,7 @@ def lyapunov(out: Path, runs: int = 20, seed: int = 0, options: dict | None = No
         floor = 1e-6 * v[0]
         active = ok & (v[:-1] > floor)
         share_active = float(np.mean(dv[active] < 0)) if active.any() else float("nan")
-        per_run.append({"start": off, "status": res.status, "V0": float(v[0]),
+        per_run.append({"start": off, "status": row["status"], "V0": float(v[0]),
                         "V_end": float(v[-1]), "decrease_share": share,
                         "decrease_share_above_floor": share_active,
                         "converged": bool(v[-1] < 1e-3 * v[0])})
@@ -189,14 +195,18 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--runs", type=int, default=20, help="lyapunov: random starts (default 20)")
     p.add_argument("--seed", type=int, default=0, help="lyapunov: seed of the starts")
     p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--backend", default="local", choices=("inline", "local", "ray"),
+                   help="where the runs fly (harness.campaign; default local)")
+    p.add_argument("--workers", type=int, default=None, help="default: one per CPU")
     p.set_defaults(func=cmd_nmpc)
 
 
 def cmd_nmpc(a: argparse.Namespace) -> int:
     if a.what == "flights":
-        flights(a.out or Path("logs/nmpc/flights"))
+        flights(a.out or Path("logs/nmpc/flights"), a.backend, a.workers)
     else:
         if a.runs < 1:
             raise ValueError(f"--runs {a.runs}; allowed: >= 1")
-        lyapunov(a.out or Path("logs/nmpc/lyapunov"), a.runs, a.seed, plots=not a.no_plots)
+        lyapunov(a.out or Path("logs/nmpc/lyapunov"), a.runs, a.seed, plots=not a.no_plots,
+                 backend=a.backend, workers=a.workers)
     return 0
