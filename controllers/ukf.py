@@ -7,9 +7,9 @@ model's discrete step over one control period:
   quaternion (body to NED, scalar first: Euler angles are singular in the vertical a pull-up
   passes through) and the disturbances the offset-free MPC needs, constant in the model
   (random walks through the process noise), added to the derivatives of their channels;
-* process: one RK4 step of :func:`controllers.prediction.build`'s continuous dynamics with the
-  surfaces lagging from their last sensed positions towards the held command; all sigma points
-  in ONE call of a mapped, compiled CasADi function;
+* process: one midpoint step of :func:`controllers.prediction.build`'s continuous dynamics
+  with the surfaces lagging from their last sensed positions towards the held command; all
+  sigma points in ONE call of a mapped, compiled CasADi function;
 * measurements: the sensor preset's states with its noise; bank and heading innovations are
   wrapped to +-pi, and their noise grows as 1/cos(theta) in the vertical, where a heading or
   bank reading carries no information.
@@ -88,8 +88,8 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 
 def process_model(aero: str, channels: tuple[G, ...], dt_s: float) -> ca.Function:
-    """``fx(e, u, pos0) -> e_next``: one RK4 step of ``dt_s`` with the command ``u`` held and
-    the surfaces lagging from ``pos0`` towards it (exact)."""
+    """``fx(e, u, pos0) -> e_next``: one midpoint step of ``dt_s`` with the command ``u`` held
+    and the surfaces lagging from ``pos0`` towards it (exact)."""
     pm = build(aero, channels)
     nd = len(channels)
     e = ca.SX.sym("e", N_E + nd)
@@ -123,11 +123,12 @@ def process_model(aero: str, channels: tuple[G, ...], dt_s: float) -> ca.Functio
     def pos_at(t):
         return cmd + (pos0 - cmd) * ca.exp(-lag * t)
 
+    # the explicit midpoint rule: over one control period (0.02 s) its error, (lambda h)^3 / 6
+    # with the airframe's fastest modes at a few rad/s, is 1e-5 of a step, far inside the
+    # process noise; RK4 would cost twice the model evaluations for 35 sigma points
     k1 = deriv(e, pos0)
     k2 = deriv(e + h / 2 * k1, pos_at(h / 2))
-    k3 = deriv(e + h / 2 * k2, pos_at(h / 2))
-    k4 = deriv(e + h * k3, pos_at(h))
-    nxt = e + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    nxt = e + h * k2
     qn = nxt[_QUAT]
     nxt[_QUAT] = qn / ca.norm_2(qn)
     # keep sigma points where the model is defined: the engine's power scale, a flying speed
