@@ -425,8 +425,11 @@ class Nmpc:
         if not (np.any(rate_lo > 0) or np.any(rate_hi < 0)):
             return limits
         out = limits.copy()
-        lead_lo = np.maximum(rate_lo, 0.0) / actuators.LAG_RAD_S
-        lead_hi = np.minimum(rate_hi, 0.0) / actuators.LAG_RAD_S
+        # a limit that jumps (a detector's reconfiguration) is not followed either way: the lead
+        # is at most the lag of a surface moving at its rate limit
+        cap = actuators.RATE_RAD_S / actuators.LAG_RAD_S
+        lead_lo = np.minimum(np.maximum(rate_lo, 0.0) / actuators.LAG_RAD_S, cap)
+        lead_hi = np.maximum(np.minimum(rate_hi, 0.0) / actuators.LAG_RAD_S, -cap)
         lo = out.lower[idx] + lead_lo
         hi = out.upper[idx] + lead_hi
         mid = 0.5 * (limits.lower[idx] + limits.upper[idx])
