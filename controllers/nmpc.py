@@ -498,17 +498,20 @@ def _as_function(mapped, name: str):
                        ["xi_next", "jac"])
 
 
-def make(ctx, smpc: bool = False) -> Nmpc:
+def make(ctx, smpc: bool = False, fd: bool = False) -> Nmpc:
     """Factory: the NMPC (``smpc``: the scenario MPC, three scenarios unless the options name
-    others) for the context's plant (the 6-DOF F-16 only)."""
+    others; ``fd``: the surface limits from the chapter-3 fault detector rather than as the
+    actuators report them) for the context's plant (the 6-DOF F-16 only)."""
     o = dict(ctx.options)
     if smpc:
         o.setdefault("scenarios", 3)
+    if fd:
+        o.setdefault("limits", "detected")
     opts = NmpcOptions.from_dict(o)
     vt_ref = ctx.trim.x[S.VT]
     if hasattr(ctx.schedule, "signals") and "vt" in ctx.schedule.signals:
         vt_ref = float(ctx.schedule.value("vt", 0.0))
     assert N_X == 11
     c = Nmpc(opts, ctx.period_s, ctx.trim.u, vt_ref)
-    c.name = "smpc" if smpc else "nmpc"
+    c.name = ("smpc" if smpc else "nmpc") + ("-fd" if fd else "")
     return c

@@ -91,6 +91,10 @@ ENTRIES: dict[tuple[str, str], Entry] = {(e.kind, e.name): e for e in (
     Entry("controller", "smpc", "offset-free scenario (multi-stage) NMPC (ch. 6): surface "
           "effectiveness and aero error scenarios, one QP for the tree", "controllers.nmpc:make",
           tracks={_F16: ("alpha", "beta", "phi")}, lateral=True, kwargs={"smpc": True}),
+    Entry("controller", "smpc-fd", "the scenario NMPC with the surface limits found by the "
+          "chapter-3 fault detector (ch. 6.5)", "controllers.nmpc:make",
+          tracks={_F16: ("alpha", "beta", "phi")}, lateral=True,
+          kwargs={"smpc": True, "fd": True}),
     # --------------------------------------------------------------------------- estimators
     Entry("estimator", "passthrough", "the measurement is the estimate (needs every state "
           "measured)", "controllers.estimators:make", sensors=("full", "truth")),

@@ -66,7 +66,7 @@ def test_list_shows_what_flies_what(capsys):
     assert main(["list", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["maneuvers"]["herbst"]["flown_by"] == [["lqr", "jsbsim"], ["nmpc", "jsbsim"],
-                                                       ["smpc", "jsbsim"]]
+                                                       ["smpc", "jsbsim"], ["smpc-fd", "jsbsim"]]
     assert ["blocking", "pitch"] in data["maneuvers"]["pitch-step"]["flown_by"]
     assert ["lmpc-fd", "linear"] in data["maneuvers"]["pullup"]["flown_by"]
     assert data["controllers"]["lqr"]["tracks"] == {"jsbsim": ["alpha", "beta", "phi", "vt"]}
@@ -76,4 +76,5 @@ def test_list_shows_what_flies_what(capsys):
         "target": "aircraft.sensors:Sensors", "estimator": "ukf", "estimator_available": True}
     assert main(["list"]) == 0
     text = capsys.readouterr().out
-    assert "steers alpha, phi; flown by: lqr on jsbsim; nmpc on jsbsim; smpc on jsbsim" in text
+    assert ("steers alpha, phi; flown by: lqr on jsbsim; nmpc on jsbsim; smpc on jsbsim; "
+            "smpc-fd on jsbsim") in text

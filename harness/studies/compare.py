@@ -3,7 +3,8 @@
     viper compare [--out DIR] [--controllers ...] [--maneuvers pullup herbst]
 
 Flies (seeded, noisy ``full`` sensors; the NMPC and SMPC with the UKF) every combination of
-the controllers lqr, lmpc, lmpc-fd, blocking, nmpc, smpc, the maneuvers pull-up to 40 deg and
+the controllers lqr, lmpc, lmpc-fd, blocking, nmpc, smpc, smpc-fd (the limits from the
+chapter-3 detector rather than as the actuators report them), the maneuvers pull-up to 40 deg and
 herbst, and fault-free / the heavy elevator stall load / the stuck aileron, where the registry
 says the combination fits (the linear MPCs control no lateral axis: no herbst), and writes:
 
@@ -32,10 +33,10 @@ from aircraft.states import DEG
 #: The dissertation's Table 7.1 (its own model): (tr s, ts s, OS %).
 TABLE_7_1 = {"lmpc": (1.2, 2.2, 3.3), "nmpc": (1.0, 2.5, 8.0), "smpc": (0.1, 0.2, 0.0),
              "stsmc": (1.7, 2.5, 0.0)}
-CONTROLLERS = ("lqr", "lmpc", "lmpc-fd", "blocking", "nmpc", "smpc")
+CONTROLLERS = ("lqr", "lmpc", "lmpc-fd", "blocking", "nmpc", "smpc", "smpc-fd")
 MANEUVERS = {"pullup": {"target_deg": 40.0}, "herbst": {}}
 FAULTS = {"none": None, "stall": "elevator-stall-heavy", "stuck": "aileron-stuck"}
-MODEL_BASED = ("nmpc", "smpc")  # fly with the UKF (their offset-free target needs it)
+MODEL_BASED = ("nmpc", "smpc", "smpc-fd")  # with the UKF (their offset-free target needs it)
 
 
 def cases(out: Path, controllers=CONTROLLERS, maneuvers=tuple(MANEUVERS), seed: int = 0
