@@ -28,6 +28,19 @@ def _workers(text: str) -> int:
     return n
 
 
+def add_backend_options(p: argparse.ArgumentParser, default: str = "local",
+                        note: str = "") -> None:
+    """``--backend`` and ``--workers``, as every command that flies through the campaign
+    runner takes them (``note``: what the help adds, e.g. which subcommand uses them)."""
+    lead = f"{note}: " if note else ""
+    p.add_argument("--backend", choices=("local", "ray", "inline"), default=default,
+                   help=f"{lead}where the runs fly (default {default}): local, a process pool; "
+                   "ray, Ray tasks; inline, this process, one run after another (the cleanest "
+                   "compute timings); runs already in --out are not flown again")
+    p.add_argument("--workers", type=_workers, default=None,
+                   help=f"{lead}parallel runs (default: one per CPU; ray: the cluster's CPUs)")
+
+
 def add_subcommand(sub: argparse._SubParsersAction) -> None:
     """``viper campaign ...`` (appended to the command line by harness.cli's study hook)."""
     from harness.campaign.spec import available
@@ -41,11 +54,7 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
                    help="a shipped spec name or a .toml path; or the word `report`")
     p.add_argument("dir", nargs="?", type=Path, metavar="DIR",
                    help="with `report`: the campaign's folder (its --out)")
-    p.add_argument("--backend", choices=("local", "ray", "inline"), default="local",
-                   help="local (the default): a process pool; ray: Ray tasks; inline: this "
-                   "process, one run after another")
-    p.add_argument("--workers", type=_workers, default=None,
-                   help="parallel runs (default: one per CPU; ray: the cluster's CPUs)")
+    add_backend_options(p)
     p.add_argument("--address", default=None,
                    help="ray: join this cluster (HOST:PORT or auto) instead of starting one")
     p.add_argument("--out", type=Path, default=None,

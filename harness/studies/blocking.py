@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from aircraft.states import DEG, U, state_index
+from harness.campaign.command import add_backend_options
 from harness.plots import pyplot, save_figure
 
 #: Section 4.4's reported figures: rise time s, settling time s, overshoot %, compute s (the
@@ -531,12 +532,7 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--options", type=json.loads, default={},
                    help='extra controller options as JSON, e.g. \'{"r": [1.0]}\'')
     p.add_argument("--plant", default="linear", help="mimo only: linear (default) or jsbsim")
-    p.add_argument("--backend", choices=("inline", "local", "ray"), default="inline",
-                   help="the campaign runner's backend (default inline: one run after another "
-                   "in this process, the cleanest compute timings); runs already in --out are "
-                   "not flown again")
-    p.add_argument("--workers", type=int, default=None,
-                   help="parallel runs for --backend local or ray (default: one per CPU)")
+    add_backend_options(p, default="inline")
     p.add_argument("--no-plots", action="store_true")
     p.set_defaults(func=cmd_blocking)
 

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from aircraft.states import DEG
+from harness.campaign.command import add_backend_options
 
 #: The dissertation's Table 7.1 (its own model): (tr s, ts s, OS %).
 TABLE_7_1 = {"lmpc": (1.2, 2.2, 3.3), "nmpc": (1.0, 2.5, 8.0), "smpc": (0.1, 0.2, 0.0),
@@ -164,9 +165,7 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bound", type=Path, default=None,
                    help="a time-optimal bound's JSON (viper bound): rise times as ratios to it")
     p.add_argument("--no-plots", action="store_true")
-    p.add_argument("--backend", default="local", choices=("inline", "local", "ray"),
-                   help="where the runs fly (harness.campaign; default local)")
-    p.add_argument("--workers", type=int, default=None, help="default: one per CPU")
+    add_backend_options(p)
     p.set_defaults(func=cmd_compare)
 
 

@@ -47,6 +47,7 @@ import numpy as np
 
 from aircraft.states import DEG, S, U
 from harness import faults
+from harness.campaign.command import add_backend_options
 from harness.plots import pyplot, save_figure
 
 #: What the dissertation reports (None: not reported).
@@ -436,11 +437,7 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
                    "logs/lmpc[/jsbsim|/detection])")
     p.add_argument("--options", type=json.loads, default=None,
                    help="controller options as JSON (default: the recorded tuning)")
-    p.add_argument("--backend", choices=("local", "ray", "inline"), default="local",
-                   help="detection only: the campaign runner's backend (default local, a "
-                   "process pool); runs already in --out are not flown again")
-    p.add_argument("--workers", type=int, default=None,
-                   help="detection only: parallel runs (default: one per CPU)")
+    add_backend_options(p, note="detection only")
     p.add_argument("--no-plots", action="store_true")
     p.set_defaults(func=cmd_lmpc)
 

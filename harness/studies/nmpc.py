@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from aircraft.states import DEG
+from harness.campaign.command import add_backend_options
 from harness.plots import pyplot, save_figure
 
 #: The dissertation's NMPC on its own model (section 5.7).
@@ -195,9 +196,7 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--runs", type=int, default=20, help="lyapunov: random starts (default 20)")
     p.add_argument("--seed", type=int, default=0, help="lyapunov: seed of the starts")
     p.add_argument("--no-plots", action="store_true")
-    p.add_argument("--backend", default="local", choices=("inline", "local", "ray"),
-                   help="where the runs fly (harness.campaign; default local)")
-    p.add_argument("--workers", type=int, default=None, help="default: one per CPU")
+    add_backend_options(p)
     p.set_defaults(func=cmd_nmpc)
 
 
