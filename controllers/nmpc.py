@@ -70,6 +70,7 @@ class NmpcOptions:
     N: int = 20
     dt_s: float = 0.05  # shooting interval (the horizon is N * dt_s)
     aero: str = "nn"  # "nn" (the surrogate) | "tables" (JSBSim's, exact)
+    integrator: str = "rk4"  # one step per interval: rk4 | midpoint
     #: daqp: condensed, move-blocked QP; hpipm: sparse QP, every interval free; ipopt: the
     #: whole NLP to convergence (the benchmark's baseline)
     solver: str = "daqp"
@@ -233,7 +234,8 @@ class Nmpc:
         self.period_s = float(period_s)
         self.u_trim = np.asarray(u_trim, float)
         self.vt_ref = float(vt_ref_fps)
-        self.model = model or build(opts.aero, tuple(CHANNELS[c] for c in opts.disturbances))
+        self.model = model or build(opts.aero, tuple(CHANNELS[c] for c in opts.disturbances),
+                                    opts.integrator)
         N = opts.N
         self.dts = np.full(N, opts.dt_s)
         self.tau = np.r_[0.0, np.cumsum(self.dts)]
@@ -243,7 +245,7 @@ class Nmpc:
         L = self.leaves = self.tree.leaves
         # every interval of every leaf in one call: leaf-major (L, N)
         lin_map = self.model.lin.map(L * N)
-        lin = compiled(_as_function(lin_map, f"nmpc_lin{L}x{N}_{opts.aero}"))
+        lin = compiled(_as_function(lin_map, f"nmpc_lin{L}x{N}_{opts.aero}_{opts.integrator}"))
         f = compiled(self.model.f)
         self.codegen = lin.mode
         self.codegen_note = lin.note

@@ -84,10 +84,19 @@ def disturbance_matrix(channels: tuple[G, ...]) -> np.ndarray:
     return bd
 
 
+#: Integrators of one shooting interval: classical RK4, or the explicit midpoint rule (two
+#: model evaluations instead of four; at 0.05 s intervals its error, (lambda h)^3 / 6 with the
+#: airframe's fastest modes at a few rad/s, is a few 1e-4 of a step).
+INTEGRATORS = ("rk4", "midpoint")
+
+
 @cache
-def build(aero: str = "nn", channels: tuple[G, ...] = (G.ALPHA, G.BETA, G.P, G.Q, G.R)
-          ) -> PredictionModel:
-    """The prediction model with ``aero`` ("nn" | "tables") and disturbances on ``channels``."""
+def build(aero: str = "nn", channels: tuple[G, ...] = (G.ALPHA, G.BETA, G.P, G.Q, G.R),
+          integrator: str = "rk4") -> PredictionModel:
+    """The prediction model with ``aero`` ("nn" | "tables"), disturbances on ``channels`` and
+    one ``integrator`` step per interval."""
+    if integrator not in INTEGRATORS:
+        raise ValueError(f"integrator {integrator!r}; allowed: {', '.join(INTEGRATORS)}")
     f16 = airframe(aero)
     nd = len(channels)
     bd = ca.DM(disturbance_matrix(channels))
@@ -107,9 +116,13 @@ def build(aero: str = "nn", channels: tuple[G, ...] = (G.ALPHA, G.BETA, G.P, G.Q
     p_mid, p_end = pos_at(h / 2), pos_at(h)
     k1 = fz(z0, pos0)
     k2 = fz(z0 + h / 2 * k1, p_mid)
-    k3 = fz(z0 + h / 2 * k2, p_mid)
-    k4 = fz(z0 + h * k3, p_end)
-    xi_next = ca.vertcat(z0 + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), p_end)
+    if integrator == "rk4":
+        k3 = fz(z0 + h / 2 * k2, p_mid)
+        k4 = fz(z0 + h * k3, p_end)
+        z_next = z0 + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    else:
+        z_next = z0 + h * k2
+    xi_next = ca.vertcat(z_next, p_end)
     step = ca.Function("nmpc_step", [xi, u, d, h, eff], [xi_next],
                        ["xi", "u", "d", "h", "eff"], ["xi_next"])
 
@@ -132,7 +145,9 @@ def build(aero: str = "nn", channels: tuple[G, ...] = (G.ALPHA, G.BETA, G.P, G.Q
     ah = h * a_c
     phi = term = ca.SX.eye(N_XI)
     gam = term_g = h * ca.SX.eye(N_XI)
-    for k in range(1, 5):  # RK4 of the linear system = 4th-order Taylor of expm
+    # 4th-order Taylor of expm whatever the integrator: the surfaces' lag is -20 /s, and at
+    # 0.05 s intervals a 2nd-order one would put their decay at 0.50 instead of 0.36
+    for k in range(1, 5):
         term = ca.mtimes(ah, term) / k
         phi = phi + term
         if k >= 2:
