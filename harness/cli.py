@@ -562,7 +562,7 @@ def cmd_recover(a: argparse.Namespace) -> int:
 PASSTHROUGH: dict[tuple[str, ...], tuple[str, str]] = {
     ("surrogate", "train"): ("surrogates.train:main",
                              "train the NN surrogates with torch (needs the train extra)"),
-    ("fidelity",): ("surrogates.fidelity:main",
+    ("fidelity",): ("harness.studies.fidelity:main",
                     "surrogate and model fidelity against JSBSim; exits 1 on a missed target"),
 }
 

@@ -1,95 +1,103 @@
-"""Training and test data for the aerodynamic surrogates: the JSBSim tables sampled over the
-envelope.
+"""What the aerodynamic surrogates approximate, where, and the points they are trained and
+checked on.
 
 What is approximated is the *table layer* of :mod:`aircraft.aero` (every table lookup of the
 XML); the products with qbar, S, b, c, rates and surfaces stay exact algebra, as chapter 5.6
-does ("only necessary parameters have been approximated"). Tables are grouped by the arguments
-they read, one network per group (:data:`GROUPS`), so a network never sees an input it does not
-depend on.
+does ("only necessary parameters have been approximated").
 
-The envelope (:data:`ENVELOPE`): alpha -10..45 deg, beta +-30 deg, elevator +-25 deg (the
-dissertation's Table 5.2 travel, also the table ends), Mach 0.2..1.2 (Table 5.2's Vt 390..900 ft/s
-at 0..40000 ft is Mach 0.35..0.93, with margin), h/b at the MAC 0..1.2 (ground effect ends at
-1.1). Beyond it the surrogate clamps its inputs, as JSBSim clamps its tables.
+The envelope (:func:`envelope`) is not chosen: it is the tables' own box, per argument the
+union of the breakpoint ranges of the tables that read it (alpha -10..45 deg, beta +-30 deg,
+elevator +-25 deg, Mach 0..1.8, h/b at the MAC 0..1.1). Beyond it JSBSim clamps its lookups,
+and the surrogate clamps its inputs the same way, so it is JSBSim's function everywhere. Inside
+it a table whose own breakpoints end earlier (Cma_M stops at Mach 1.2) is held at its end
+value, as JSBSim holds it, and the surrogate is trained and checked on that too.
+
+The points (:func:`points`) are the four samplings the targets hold on: ``uniform`` random
+points of the box, every ``breakpoint`` (for a 2-D table every combination of its row and
+column breakpoints), the ``edges`` of the box (1-D: its outermost cells, densely), and its
+``corners``.
 """
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
 
 import numpy as np
 
-from aircraft.aero import AeroDefinition, parse_aero
+from aircraft.aero import AeroDefinition, Table, parse_aero
 
-DEG = np.pi / 180.0
-
-#: Table argument (JSBSim property) -> (short name, low, high) of the training envelope.
-ENVELOPE: dict[str, tuple[str, float, float]] = {
-    "aero/alpha-rad": ("alpha", -10.0 * DEG, 45.0 * DEG),
-    "aero/beta-rad": ("beta", -30.0 * DEG, 30.0 * DEG),
-    "fcs/elevator-pos-rad": ("elevator", -25.0 * DEG, 25.0 * DEG),
-    "velocities/mach": ("mach", 0.2, 1.2),
-    "aero/h_b-mac-ft": ("h_b_mac", 0.0, 1.2),
+#: Table argument (JSBSim property) -> short name used in cards and plots.
+SHORT_NAMES: dict[str, str] = {
+    "aero/alpha-rad": "alpha",
+    "aero/beta-rad": "beta",
+    "fcs/elevator-pos-rad": "elevator",
+    "velocities/mach": "mach",
+    "aero/h_b-mac-ft": "h_b_mac",
 }
+#: Envelope ends beyond which the clamped table is the physics, not a lack of data: above 1.1
+#: wingspans the aircraft is out of ground effect (kCLge = 1), which is all of normal flight.
+#: :func:`surrogates.export.outside_envelope` does not report these.
+OPEN_ABOVE: dict[str, str] = {
+    "aero/h_b-mac-ft": "out of ground effect above the table's last breakpoint (kCLge = 1)",
+}
+SAMPLINGS: tuple[str, ...] = ("uniform", "breakpoints", "edges", "corners")
 
 
-@dataclass(frozen=True)
-class Group:
-    """Tables sharing the same arguments, fitted by one network."""
-
-    name: str
-    args: tuple[str, ...]  # JSBSim properties, network input order
-    tables: tuple[str, ...]  # table names (aero.Table.name), network output order
+def short_name(arg: str) -> str:
+    if arg not in SHORT_NAMES:
+        raise ValueError(f"table argument {arg!r} has no short name; known: {sorted(SHORT_NAMES)}")
+    return SHORT_NAMES[arg]
 
 
-def groups(d: AeroDefinition, per_table: bool = True) -> list[Group]:
-    """The networks to fit: one per table (``per_table``, the choice measured best), or one
-    per set of tables reading the same arguments (in order of first appearance)."""
-    if per_table:
-        for t in d.tables:
-            missing = [a for a in t.args if a not in ENVELOPE]
-            if missing:
-                raise ValueError(f"table {t.name} reads {missing}: no training envelope; "
-                                 f"known: {sorted(ENVELOPE)}")
-        return [Group(t.name, t.args, (t.name,)) for t in d.tables]
-    by_args: dict[tuple[str, ...], list[str]] = {}
-    for t in d.tables:
-        by_args.setdefault(t.args, []).append(t.name)
-    out = []
-    for args, names in by_args.items():
-        missing = [a for a in args if a not in ENVELOPE]
-        if missing:
-            raise ValueError(f"tables {names} read {missing}: no training envelope for them; "
-                             f"known: {sorted(ENVELOPE)}")
-        out.append(Group("_".join(ENVELOPE[a][0] for a in args), args, tuple(names)))
+def envelope(d: AeroDefinition) -> dict[str, tuple[float, float]]:
+    """Per table argument (``d.table_args`` order): (low, high), the union of the breakpoint
+    ranges of every table reading it."""
+    out: dict[str, tuple[float, float]] = {}
+    for a in d.table_args:
+        short_name(a)
+        grids = [t.grids[t.args.index(a)] for t in d.tables if a in t.args]
+        out[a] = (float(min(g[0] for g in grids)), float(max(g[-1] for g in grids)))
     return out
 
 
-def sample(d: AeroDefinition, g: Group, n_random: int, seed: int, grid: int = 0) -> tuple[
-        np.ndarray, np.ndarray]:
-    """Inputs (n, n_args) and table values (n, n_tables) of a group.
+def _box(t: Table, env: dict[str, tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
+    return (np.array([env[a][0] for a in t.args]), np.array([env[a][1] for a in t.args]))
 
-    ``n_random`` uniform points over the envelope, plus (``grid`` > 0) a regular grid with
-    ``grid`` points per axis and every table breakpoint inside the envelope, so kinks are seen.
-    """
-    rng = np.random.default_rng(seed)
-    lo = np.array([ENVELOPE[a][1] for a in g.args])
-    hi = np.array([ENVELOPE[a][2] for a in g.args])
-    pts = [lo + rng.uniform(size=(n_random, len(g.args))) * (hi - lo)]
-    if grid:
-        axes = []
-        for k, a in enumerate(g.args):
-            bps = [bp for t in d.tables if a in t.args for bp in t.grids[t.args.index(a)]]
-            ax = np.union1d(np.linspace(lo[k], hi[k], grid),
-                            [b for b in bps if lo[k] <= b <= hi[k]])
-            axes.append(ax)
-        mesh = np.meshgrid(*axes, indexing="ij")
-        pts.append(np.stack([m.ravel() for m in mesh], axis=1))
-    x = np.concatenate(pts)
-    tab = {t.name: t for t in d.tables}
-    y = np.stack([tab[n].lookup_many(x) for n in g.tables], axis=1)
-    return x, y
+
+def knots(t: Table, env: dict[str, tuple[float, float]], k: int) -> np.ndarray:
+    """Breakpoints of argument ``k`` of ``t`` with the envelope's ends (sorted, unique)."""
+    a = t.args[k]
+    return np.union1d(t.grids[k], env[a])
+
+
+def points(t: Table, env: dict[str, tuple[float, float]], sampling: str, n_uniform: int = 20000,
+           seed: int = 0, n_edge: int = 401) -> np.ndarray:
+    """Points (n, len(t.args)) of one sampling of ``t``'s box (see the module docstring);
+    ``n_edge`` points along each edge (1-D: across each outermost cell)."""
+    lo, hi = _box(t, env)
+    n = len(t.args)
+    if sampling == "uniform":
+        return lo + np.random.default_rng(seed).uniform(size=(n_uniform, n)) * (hi - lo)
+    if sampling == "breakpoints":
+        mesh = np.meshgrid(*[knots(t, env, k) for k in range(n)], indexing="ij")
+        return np.stack([m.ravel() for m in mesh], axis=1)
+    if sampling == "edges":
+        if n == 1:
+            kn = knots(t, env, 0)
+            return np.r_[np.linspace(kn[0], kn[1], n_edge),
+                         np.linspace(kn[-2], kn[-1], n_edge)][:, None]
+        s = np.linspace(0.0, 1.0, n_edge)
+        out = []
+        for k in range(n):
+            for v in (lo[k], hi[k]):
+                p = lo + s[:, None] * (hi - lo)
+                p[:, k] = v
+                out.append(p)
+        return np.concatenate(out)
+    if sampling == "corners":
+        c = np.meshgrid(*[[lo[k], hi[k]] for k in range(n)], indexing="ij")
+        return np.stack([m.ravel() for m in c], axis=1)
+    raise ValueError(f"unknown sampling {sampling!r}; allowed {SAMPLINGS}")
 
 
 def tables_hash(d: AeroDefinition) -> str:
@@ -104,11 +112,11 @@ def tables_hash(d: AeroDefinition) -> str:
     return h.hexdigest()
 
 
-def data_hash(x: np.ndarray, y: np.ndarray) -> str:
-    """SHA-256 of a training set (inputs and targets as float64)."""
+def data_hash(*arrays: np.ndarray) -> str:
+    """SHA-256 of training arrays (as float64)."""
     h = hashlib.sha256()
-    h.update(np.ascontiguousarray(x, dtype=np.float64).tobytes())
-    h.update(np.ascontiguousarray(y, dtype=np.float64).tobytes())
+    for a in arrays:
+        h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
     return h.hexdigest()
 
 

@@ -1,102 +1,136 @@
-"""Load a trained surrogate artefact and build CasADi functions from it (numpy/CasADi only).
+"""Load a trained surrogate artefact, evaluate it (numpy), build its CasADi function, and say
+where a state is outside its envelope. numpy/CasADi only: never imports torch.
 
-The artefact is ``<name>.npz`` (weights, biases, scalings of every group's network) plus
-``<name>.json`` (the card: envelope, groups, architecture, seed, hashes, fidelity at training).
-The network of one group is eqs. 5.44-5.47 of the dissertation::
+The artefact is ``<name>.npz`` (every network's weights and biases) plus ``<name>.json`` (the
+card: envelope, networks, how each table is assembled, architecture, seed, hashes, accuracy,
+op counts). A network reads ONE table argument and is eqs. 5.44-5.47 of the dissertation::
 
-    z_1 = 2 (x - x_min) / (x_max - x_min) - 1          (inputs clamped to the envelope first)
+    z_1 = 2 (x - x_min) / (x_max - x_min) - 1          (x clamped to the envelope first)
     z_{i+1} = tanh(W_i z_i + b_i)
-    y = W_L z_L + b_L
-    f = (y + 1) / 2 (t_max - t_min) + t_min
+    y = W_L z_L + b_L                                 (the rescaling of eq. 5.47 folded in)
 
-A table that is odd in an argument (Clb and Cnb in beta: the XML's data is antisymmetric) gets
-a network evaluated as ``(f(x) - f(mirrored x)) / 2``: zero roll and yaw moment at zero
-sideslip exactly, as in JSBSim, and never a larger error than the plain network.
+Outputs that must be odd in the argument (from ``odd_from`` on: the beta basis of Clb and Cnb,
+whose XML data is antisymmetric) are ``W_L (z_L(x) - z_L(-x)) / 2``, the hidden layers evaluated
+at the mirrored argument too: zero at beta = 0 exactly, as in JSBSim.
 
-:func:`surrogate_tables_function` returns a CasADi Function with the same signature as
+A table is a sum of products of network outputs (:attr:`Surrogate.terms`): a 1-D table is one
+output of its argument's network; a 2-D table f(alpha, beta) is ``sum_r A_r(alpha) B_r(beta)``,
+``A_r`` outputs of the alpha network (one per table and r), ``B_r`` a basis shared by the
+tables of the same column argument (beta, or elevator). So the 16 alpha tables and the alpha
+dependence of all nine 2-D tables share one alpha network's tanh units.
+
+:func:`surrogate_tables_function` returns a CasADi Function with the signature of
 :func:`aircraft.aero.build_table_function` (``targs -> tvals``), so it plugs into
-:func:`aircraft.aero.build_aero_function` unchanged. It evaluates all the networks as one wide
-network (sparse first layer, block-diagonal deeper layers, :func:`_layers`): the same numbers
-as the networks one by one, each argument clamped and scaled once, and an MX graph of a few
-dozen nodes. Never imports torch.
+:func:`aircraft.aero.build_aero_function` unchanged.
 """
 
 from __future__ import annotations
 
+import functools
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
 
-from aircraft.aero import AeroDefinition
+from aircraft.aero import AERO_IN, PROPERTY_TO_INPUT, AeroDefinition
+from surrogates import dataset
 
 DEFAULT_ARTEFACT = Path(__file__).with_name("f16_aero.npz")
 
 
 @dataclass
-class GroupNet:
-    """One group's network, in numpy."""
+class Net:
+    """One network of one table argument, in numpy."""
 
     name: str
-    args: list[str]
-    tables: list[str]
-    x_min: np.ndarray
-    x_max: np.ndarray
-    t_min: np.ndarray
-    t_max: np.ndarray
+    arg: str  # JSBSim property it reads
+    x_min: float  # the envelope it clamps to and scales on
+    x_max: float
     weights: list[np.ndarray]  # W_i, shape (out, in)
     biases: list[np.ndarray]
-    #: index of an argument the tables are odd in (e.g. Clb, Cnb in beta): the network is
-    #: evaluated as (g(x) - g(mirror x)) / 2, so f = 0 at beta = 0 exactly, like the tables
-    odd_in: int | None = None
+    outputs: list[str]  # names of its outputs, in order
+    #: outputs from this index on are odd in the argument (see the module docstring)
+    odd_from: int | None = None
 
-    def _raw(self, x: np.ndarray) -> np.ndarray:
-        z = 2.0 * (x - self.x_min) / (self.x_max - self.x_min) - 1.0
+    def hidden(self, z: np.ndarray) -> np.ndarray:
         for w, b in zip(self.weights[:-1], self.biases[:-1], strict=True):
             z = np.tanh(z @ w.T + b)
-        y = z @ self.weights[-1].T + self.biases[-1]
-        return (y + 1.0) / 2.0 * (self.t_max - self.t_min) + self.t_min
+        return z
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        """Table values (n, n_tables) at inputs (n, n_args), in numpy (clamped inputs)."""
-        x = np.clip(np.atleast_2d(np.asarray(x, dtype=float)), self.x_min, self.x_max)
-        if self.odd_in is None:
-            return self._raw(x)
-        xm = x.copy()
-        xm[:, self.odd_in] *= -1.0
-        return 0.5 * (self._raw(x) - self._raw(xm))
+        """Outputs (n, n_out) at argument values x (n,) (clamped to the envelope)."""
+        x = np.clip(np.asarray(x, dtype=float).reshape(-1, 1), self.x_min, self.x_max)
+        z = 2.0 * (x - self.x_min) / (self.x_max - self.x_min) - 1.0
+        w, b = self.weights[-1], self.biases[-1]
+        k = len(self.outputs) if self.odd_from is None else self.odd_from
+        h = self.hidden(z)
+        y = h @ w[:k].T + b[:k]
+        if k < len(self.outputs):
+            y = np.hstack([y, 0.5 * (h - self.hidden(-z)) @ w[k:].T])
+        return y
+
+    @property
+    def layers(self) -> list[int]:
+        return [int(w.shape[0]) for w in self.weights[:-1]]
 
 
 @dataclass
 class Surrogate:
-    nets: list[GroupNet]
-    card: dict
+    nets: list[Net]
+    #: table name -> list of products, each a list of "net/output" names; in table order
+    terms: dict[str, list[list[str]]]
+    args: list[str]  # the table arguments, in the order of targs
+    card: dict = field(default_factory=dict)
 
-    def net_for(self, table: str) -> tuple[GroupNet, int]:
+    @property
+    def table_names(self) -> list[str]:
+        return list(self.terms)
+
+    def envelope(self) -> dict[str, tuple[float, float]]:
+        """(low, high) each table argument is clamped to (the tables' own box)."""
+        out = {}
         for n in self.nets:
-            if table in n.tables:
-                return n, n.tables.index(table)
-        raise KeyError(f"table {table!r} is not in the surrogate; it has "
-                       f"{[t for n in self.nets for t in n.tables]}")
+            if n.arg in out and out[n.arg] != (n.x_min, n.x_max):
+                raise ValueError(f"networks disagree on the envelope of {n.arg}")
+            out[n.arg] = (n.x_min, n.x_max)
+        return out
+
+    def outputs(self, targs: np.ndarray) -> dict[str, np.ndarray]:
+        """Every network output at targs (n, len(args)), by "net/output" name."""
+        targs = np.atleast_2d(np.asarray(targs, dtype=float))
+        out = {}
+        for n in self.nets:
+            y = n(targs[:, self.args.index(n.arg)])
+            out.update({f"{n.name}/{o}": y[:, k] for k, o in enumerate(n.outputs)})
+        return out
+
+    def tables(self, targs: np.ndarray) -> np.ndarray:
+        """Table values (n, n_tables) at targs (n, len(args)), in :attr:`table_names` order."""
+        y = self.outputs(targs)
+        cols = [sum(np.prod([y[f] for f in term], axis=0) for term in terms)
+                for terms in self.terms.values()]
+        return np.stack(cols, axis=1)
 
 
-def save(path: Path, nets: list[GroupNet], card: dict) -> None:
+def save(path: str | Path, s: Surrogate) -> None:
     """Write ``path`` (.npz) and its card (.json next to it)."""
+    path = Path(path)
     arrays: dict[str, np.ndarray] = {}
-    for g in nets:
-        for k in ("x_min", "x_max", "t_min", "t_max"):
-            arrays[f"{g.name}/{k}"] = getattr(g, k)
-        for i, (w, b) in enumerate(zip(g.weights, g.biases, strict=True)):
-            arrays[f"{g.name}/W{i}"] = w.astype(np.float64)
-            arrays[f"{g.name}/b{i}"] = b.astype(np.float64)
+    for n in s.nets:
+        for i, (w, b) in enumerate(zip(n.weights, n.biases, strict=True)):
+            arrays[f"{n.name}/W{i}"] = np.asarray(w, dtype=np.float64)
+            arrays[f"{n.name}/b{i}"] = np.asarray(b, dtype=np.float64)
     np.savez_compressed(path, **arrays)
-    card = dict(card)
-    card["groups"] = [{"name": g.name, "args": g.args, "tables": g.tables,
-                       "layers": [int(w.shape[0]) for w in g.weights[:-1]],
-                       "odd_in": g.odd_in} for g in nets]
-    Path(path).with_suffix(".json").write_text(json.dumps(card, indent=1, sort_keys=True))
+    card = dict(s.card)
+    card["args"] = s.args
+    card["nets"] = [{"name": n.name, "arg": n.arg, "x_min": n.x_min, "x_max": n.x_max,
+                     "layers": n.layers, "outputs": n.outputs, "odd_from": n.odd_from}
+                    for n in s.nets]
+    card["terms"] = [[t, terms] for t, terms in s.terms.items()]  # a list: keeps table order
+    path.with_suffix(".json").write_text(json.dumps(card, indent=1, sort_keys=True) + "\n")
 
 
 def load(path: str | Path = DEFAULT_ARTEFACT) -> Surrogate:
@@ -106,143 +140,171 @@ def load(path: str | Path = DEFAULT_ARTEFACT) -> Surrogate:
         raise FileNotFoundError(f"surrogate artefact {path} not found; train one with "
                                 "`viper surrogate train`")
     card = json.loads(path.with_suffix(".json").read_text())
+    if "nets" not in card:
+        raise ValueError(f"{path}: not a surrogate artefact of this version (no 'nets' in its "
+                         "card); retrain with `viper surrogate train`")
     z = np.load(path)
     nets = []
-    for g in card["groups"]:
-        n = g["name"]
-        nl = len(g["layers"]) + 1
-        nets.append(GroupNet(
-            name=n, args=list(g["args"]), tables=list(g["tables"]),
-            x_min=z[f"{n}/x_min"], x_max=z[f"{n}/x_max"],
-            t_min=z[f"{n}/t_min"], t_max=z[f"{n}/t_max"],
-            weights=[z[f"{n}/W{i}"] for i in range(nl)],
-            biases=[z[f"{n}/b{i}"] for i in range(nl)],
-            odd_in=g.get("odd_in"),
-        ))
-    return Surrogate(nets, card)
+    for c in card["nets"]:
+        nl = len(c["layers"]) + 1
+        nets.append(Net(name=c["name"], arg=c["arg"], x_min=float(c["x_min"]),
+                        x_max=float(c["x_max"]),
+                        weights=[z[f"{c['name']}/W{i}"] for i in range(nl)],
+                        biases=[z[f"{c['name']}/b{i}"] for i in range(nl)],
+                        outputs=list(c["outputs"]), odd_from=c["odd_from"]))
+    return Surrogate(nets, {t: terms for t, terms in card["terms"]}, list(card["args"]), card)
 
 
-@dataclass
-class Layers:
-    """All networks as one: hidden layers ``z_{i+1} = tanh(W_i z_i + b_i)`` from the scaled
-    arguments ``args``, outputs ``scale * ((W+ z + b+) - (W- z + b-)) + offset``."""
-
-    args: list[str]
-    weights: list[ca.DM]
-    biases: list[ca.DM]
-    w_plus: ca.DM
-    b_plus: ca.DM
-    w_minus: ca.DM
-    b_minus: ca.DM
-    scale: ca.DM
-    offset: ca.DM
-
-
-def _layers(d: AeroDefinition, s: Surrogate) -> Layers:
-    """Every network of ``s`` as one wide network of the table arguments (``d.table_args``,
-    scaled to [-1, 1]): the first layers stacked, each reading only its own arguments (a sparse
-    matrix), the deeper layers block-diagonal, the outputs in table order. An odd network
-    (``odd_in``) enters twice, the second copy reading the mirrored argument, and its output
-    row is half the difference, as :meth:`GroupNet.__call__`. The same arithmetic as the
-    networks one by one, in four matrix products: MX pays per node, and this is a few dozen
-    nodes instead of several hundred."""
-    args = list(d.table_args)
-    col = {a: i for i, a in enumerate(args)}
-    depth = {len(n.weights) for n in s.nets}
-    if len(depth) != 1:
-        raise ValueError(f"networks of different depths {sorted(depth)}: not stackable")
-    (n_layers,) = depth
-    blocks: list[list[np.ndarray]] = [[] for _ in range(n_layers)]
-    firsts: list[tuple[np.ndarray, list[int]]] = []  # (W_0, argument columns)
-    biases: list[list[np.ndarray]] = [[] for _ in range(n_layers)]
-    rows: dict[str, int] = {}  # table -> row of the last layer
-    plus: list[np.ndarray] = []  # last layer, on the hidden units of the (first) copy
-    minus: list[np.ndarray] = []  # last layer of the mirrored copy (odd networks), else 0
-    b_plus: list[np.ndarray] = []
-    b_minus: list[np.ndarray] = []
-    out_scale, out_offset = [], []
-    for n in s.nets:
-        for a, lo, hi in zip(n.args, n.x_min, n.x_max, strict=True):
-            env = envelope_of(s, a)
-            if (lo, hi) != env:
-                raise ValueError(f"network {n.name}: argument {a} scaled on {(lo, hi)}, "
-                                 f"the surrogate's envelope is {env}")
-        copies = [np.ones(len(n.args))]
-        if n.odd_in is not None:
-            k = n.odd_in
-            if n.x_min[k] != -n.x_max[k]:
-                raise ValueError(f"network {n.name}: odd in {n.args[k]}, whose envelope "
-                                 f"{(n.x_min[k], n.x_max[k])} is not symmetric about 0")
-            m = np.ones(len(n.args))
-            m[n.odd_in] = -1.0
-            copies.append(m)  # (x_min = -x_max) mirror of x is -z after scaling
-        h_last = n.weights[-1].shape[1]
-        for mirror in copies:
-            firsts.append((n.weights[0] * mirror, [col[a] for a in n.args]))
-            biases[0].append(n.biases[0])
-            for i in range(1, n_layers - 1):
-                blocks[i].append(n.weights[i])
-                biases[i].append(n.biases[i])
-        w_out, z_out = n.weights[-1], np.zeros_like(n.weights[-1])
-        if len(copies) == 1:
-            plus.append(w_out)
-            minus.append(z_out)
-            b_plus.append(n.biases[-1])
-            b_minus.append(np.zeros_like(n.biases[-1]))
-            out_scale.append((n.t_max - n.t_min) / 2.0)
-            out_offset.append((n.t_max - n.t_min) / 2.0 + n.t_min)
-        else:  # (f(x) - f(mirror x)) / 2, as two identical sums: exactly 0 where x = mirror x
-            plus.append(np.hstack([w_out, np.zeros((w_out.shape[0], h_last))]))
-            minus.append(np.hstack([z_out, w_out]))
-            b_plus.append(n.biases[-1])
-            b_minus.append(n.biases[-1])
-            out_scale.append((n.t_max - n.t_min) / 4.0)
-            out_offset.append(np.zeros_like(n.t_min))
-        base = sum(len(b) for b in b_plus[:-1])
-        for j, t in enumerate(n.tables):
-            rows[t] = base + j
-    w0 = ca.vertcat(*[ca.DM.triplet([r for r in range(w.shape[0]) for _ in c],
-                                    [k for _ in range(w.shape[0]) for k in c],
-                                    w.ravel().tolist(), w.shape[0], len(args))
-                      for w, c in firsts])
-    ws = [w0] + [ca.diagcat(*[ca.DM(b) for b in blocks[i]]) for i in range(1, n_layers - 1)]
-    bs = [ca.DM(np.concatenate(b)) for b in biases[:-1]]
-    missing = [t.name for t in d.tables if t.name not in rows]
-    if missing:
-        raise ValueError(f"surrogate does not cover tables {missing}")
-    order = [rows[t.name] for t in d.tables]
-    w_plus = ca.sparsify(ca.diagcat(*[ca.DM(b) for b in plus]))[order, :]
-    w_minus = ca.sparsify(ca.diagcat(*[ca.DM(b) for b in minus]))[order, :]
-    return Layers(args=args, weights=ws, biases=bs, w_plus=w_plus,
-                  b_plus=ca.DM(np.concatenate(b_plus)[order]), w_minus=w_minus,
-                  b_minus=ca.DM(np.concatenate(b_minus)[order]),
-                  scale=ca.DM(np.concatenate(out_scale)[order]),
-                  offset=ca.DM(np.concatenate(out_offset)[order]))
-
-
-def envelope_of(s: Surrogate, arg: str) -> tuple[float, float]:
-    """(low, high) an argument is clamped and scaled on (the first network reading it)."""
-    for n in s.nets:
-        if arg in n.args:
-            k = n.args.index(arg)
-            return float(n.x_min[k]), float(n.x_max[k])
-    raise KeyError(f"no network reads {arg!r}")
+# ---------------------------------------------------------------------------------------------
+# CasADi
+# ---------------------------------------------------------------------------------------------
 
 
 def surrogate_tables_function(d: AeroDefinition, s: Surrogate,
                               sym: type = ca.SX) -> ca.Function:
     """``aero_tables(targs) -> tvals`` from the networks, ordered as ``d``'s tables.
 
-    All networks are evaluated as one (:func:`_layers`): each argument clamped and scaled once,
-    then four (sparse) matrix products. Numerically it is each network alone.
+    Each argument is clamped to the envelope and scaled once; each network is a few dense
+    matrix products; the tables are one sparse sum over the network outputs and the products
+    of pairs of them. Numerically it is :meth:`Surrogate.tables`.
     """
-    L = _layers(d, s)
-    targs = sym.sym("targs", len(L.args))
-    lo = np.array([envelope_of(s, a)[0] for a in L.args])
-    hi = np.array([envelope_of(s, a)[1] for a in L.args])
-    xc = ca.fmin(ca.fmax(targs, ca.DM(lo)), ca.DM(hi))
-    z = 2.0 * (xc - ca.DM(lo)) / ca.DM(hi - lo) - 1.0
-    for w, b in zip(L.weights, L.biases, strict=True):
-        z = ca.tanh(ca.mtimes(w, z) + b)
-    y = L.scale * ((ca.mtimes(L.w_plus, z) + L.b_plus) - (ca.mtimes(L.w_minus, z) + L.b_minus))
-    return ca.Function("aero_tables_nn", [targs], [y + L.offset], ["targs"], ["tvals"])
+    if list(d.table_args) != s.args:
+        raise ValueError(f"surrogate reads {s.args}, the aircraft's tables {list(d.table_args)}")
+    missing = [t for t in d.table_names if t not in s.terms]
+    if missing:
+        raise ValueError(f"surrogate does not cover tables {missing}")
+    targs = sym.sym("targs", len(s.args))
+    env = s.envelope()
+    z: dict[str, object] = {}
+    for a, (lo, hi) in env.items():
+        xc = ca.fmin(ca.fmax(targs[s.args.index(a)], lo), hi)
+        z[a] = 2.0 / (hi - lo) * (xc - lo) - 1.0
+    names: list[str] = []
+    ys = []
+    for n in s.nets:
+        def hidden(v, n=n):
+            for w, b in zip(n.weights[:-1], n.biases[:-1], strict=True):
+                v = ca.tanh(ca.mtimes(ca.DM(w), v) + ca.DM(b))
+            return v
+
+        w, b = n.weights[-1], n.biases[-1]
+        k = len(n.outputs) if n.odd_from is None else n.odd_from
+        h = hidden(z[n.arg])
+        if k > 0:
+            ys.append(ca.mtimes(ca.DM(w[:k]), h) + ca.DM(b[:k]))
+        if k < len(n.outputs):  # odd outputs: the difference first, so exactly 0 at x = 0
+            ys.append(ca.mtimes(ca.DM(w[k:]), 0.5 * (h - hidden(-z[n.arg]))))
+        names += [f"{n.name}/{o}" for o in n.outputs]
+    y = ca.vertcat(*ys)
+    idx = {k: i for i, k in enumerate(names)}
+    # tvals = S1 y + S2 (y[ia] * y[ib]): single outputs and products of pairs
+    r1, c1, r2, ia, ib = [], [], [], [], []
+    for r, t in enumerate(d.table_names):
+        for term in s.terms[t]:
+            if len(term) == 1:
+                r1.append(r)
+                c1.append(idx[term[0]])
+            elif len(term) == 2:
+                r2.append(r)
+                ia.append(idx[term[0]])
+                ib.append(idx[term[1]])
+            else:
+                raise ValueError(f"table {t}: products of {len(term)} outputs not supported")
+    nt = len(d.table_names)
+    out = ca.mtimes(ca.DM.triplet(r1, c1, [1.0] * len(r1), nt, len(names)), y)
+    if r2:
+        s2 = ca.DM.triplet(r2, list(range(len(r2))), [1.0] * len(r2), nt, len(r2))
+        out = out + ca.mtimes(s2, y[ia] * y[ib])
+    return ca.Function("aero_tables_nn", [targs], [out], ["targs"], ["tvals"])
+
+
+# ---------------------------------------------------------------------------------------------
+# The envelope
+# ---------------------------------------------------------------------------------------------
+
+
+class Excursion(NamedTuple):
+    """A table argument outside the surrogate's envelope: its value and the allowed range."""
+
+    argument: str
+    value: float
+    allowed: tuple[float, float]
+
+
+def outside_envelope(point: np.ndarray, surfaces: np.ndarray | None = None,
+                     s: Surrogate | None = None,
+                     d: AeroDefinition | None = None) -> list[Excursion]:
+    """What is outside the surrogate's envelope at ``point``: empty when all is inside.
+
+    ``point`` is either the table arguments (``len(s.args)``, ordered as ``d.table_args``:
+    h/b, alpha, elevator, Mach, beta) or a state x (11, :mod:`aircraft.states`), which then
+    needs ``surfaces`` (4, the positions acting: elevator, aileron, rudder in rad after the
+    throttle) to give the elevator argument. Beyond the envelope the surrogate clamps, as
+    JSBSim's lookups clamp, so the model stays JSBSim's function there; but the tables hold a
+    value they have no data for, which a controller should know about. h/b above the top of
+    kCLge is normal flight (out of ground effect, :data:`surrogates.dataset.OPEN_ABOVE`) and
+    not reported.
+    """
+    s = s if s is not None else _default_surrogate()
+    p = np.asarray(point, dtype=float).ravel()
+    if len(p) != len(s.args):
+        if surfaces is None:
+            raise ValueError(f"a state ({len(p)} values) needs the surfaces too, or pass the "
+                             f"{len(s.args)} table arguments {s.args}")
+        d = d if d is not None else _default_definition()
+        p = table_args(d, p[None, :], np.asarray(surfaces, dtype=float)[None, :])[0]
+    out = []
+    for a, (lo, hi) in s.envelope().items():
+        v = float(p[s.args.index(a)])
+        if not np.isfinite(v) or v < lo or (v > hi and a not in dataset.OPEN_ABOVE):
+            out.append(Excursion(a, v, (lo, hi)))
+    return out
+
+
+@functools.cache
+def _default_surrogate() -> Surrogate:
+    return load()
+
+
+@functools.cache
+def _default_definition() -> AeroDefinition:
+    return dataset.default_definition()
+
+
+@functools.cache
+def _aero_rp_body_ft(xml_path: Path) -> np.ndarray:
+    from aircraft.aero import parse_aero, structural_to_body_ft
+    from aircraft.model import parse_mass
+
+    return structural_to_body_ft(parse_aero(xml_path).aero_rp_in, parse_mass(xml_path).cg_in)
+
+
+def aero_inputs(d: AeroDefinition, x: np.ndarray, surfaces: np.ndarray) -> np.ndarray:
+    """The aero state vector (n, AERO_IN) of states (n, 11) and surface positions (n, 4), with
+    the viper plant's fixed surfaces (leading-edge flap, flaperon, speed brake, gear all 0)."""
+    from aircraft.model import atmosphere
+    from aircraft.states import S, U
+
+    x = np.atleast_2d(np.asarray(x, dtype=float))
+    surfaces = np.atleast_2d(np.asarray(surfaces, dtype=float))
+    _, _, rho, a = atmosphere(x[:, S.H])
+    rp = _aero_rp_body_ft(Path(d.xml_path))
+    phi, th = x[:, S.PHI], x[:, S.THETA]
+    z_rp = -np.sin(th) * rp[0] + np.sin(phi) * np.cos(th) * rp[1] + np.cos(phi) * np.cos(th) * rp[2]
+    zero = np.zeros(len(x))
+    vals = {
+        "vt_fps": x[:, S.VT], "alpha_rad": x[:, S.ALPHA], "beta_rad": x[:, S.BETA],
+        "p_rps": x[:, S.P], "q_rps": x[:, S.Q], "r_rps": x[:, S.R],
+        "elevator_rad": surfaces[:, U.ELEVATOR], "aileron_rad": surfaces[:, U.AILERON],
+        "rudder_rad": surfaces[:, U.RUDDER], "lef_rad": zero, "flaperon_mix_rad": zero,
+        "speedbrake_rad": zero, "gear_norm": zero,
+        "mach": x[:, S.VT] / a, "qbar_psf": 0.5 * rho * x[:, S.VT] ** 2,
+        "h_b_mac": (x[:, S.H] - z_rp) / d.wingspan_ft,
+    }
+    return np.stack([np.asarray(vals[n], dtype=float) for n in AERO_IN], axis=1)
+
+
+def table_args(d: AeroDefinition, x: np.ndarray, surfaces: np.ndarray) -> np.ndarray:
+    """The table arguments (n, len(d.table_args)) of states and surface positions."""
+    ain = aero_inputs(d, x, surfaces)
+    return np.stack([ain[:, AERO_IN.index(PROPERTY_TO_INPUT[a])] for a in d.table_args], axis=1)

@@ -227,7 +227,7 @@ def test_open_loop_prediction_close_to_jsbsim(f16):
     fed the surfaces JSBSim's actuators held. At JSBSim's 0.01 s step the residual is the
     step size (JSBSim's Adams-Bashforth integrator and the actuators moving within a step vs
     RK4 with surfaces held): a 4x smaller step shrinks it about 5x (see the report)."""
-    from surrogates import fidelity
+    from harness.studies import fidelity
 
     flights = fidelity.fly_plant(t_s=4.0, conditions=((500.0, 20000.0), (700.0, 10000.0)))
     e = fidelity.prediction_errors(f16, flights)
