@@ -50,6 +50,7 @@ from controllers.fault_detect import FaultDetector
 from controllers.nlp import Nlp
 from controllers.prediction import N_XI, PredictionModel, build
 from controllers.rti import CondensedQp, Problem, Shape, StructuredQp, scenario_tree
+from surrogates.export import outside_envelope
 
 NZ = N_XI + N_U
 #: Disturbance channels by name (what the estimator reports), in the prediction model's terms.
@@ -314,6 +315,7 @@ class Nmpc:
         self.target: tgt.Target | None = None
         self._pos = None
         self._lim_prev: SurfaceLimits | None = None
+        self._outside: tuple[str, ...] = ()  # the envelope's arguments the state is outside
         if self.detector is not None:
             self.detector.reset()
 
@@ -330,6 +332,7 @@ class Nmpc:
             extra.update(ex)
         limits = self._lead_moving_limits(limits)
         xi0 = self._initial_state(inp)
+        events += self._envelope_events(inp, xi0)
         d = self._disturbance(inp)
         ref = inp.ref
         alpha_r = float(ref.get("alpha", inp.x_hat[S.ALPHA]))
@@ -451,6 +454,27 @@ class Nmpc:
         pos = np.where(np.isfinite(sensed), sensed, self._pos)
         self._pos = pos
         return np.r_[to_gravity_form(inp.x_hat), pos]
+
+    def _envelope_events(self, inp: ControlInput, xi0: np.ndarray) -> list[tuple[str, str]]:
+        """An event when the state leaves the NN surrogate's envelope, and one when it returns:
+        outside it the networks hold their edge values while JSBSim's tables clamp theirs, so
+        the model is no longer trained there (tables need no check: the same clamp as JSBSim)."""
+        if self.o.aero != "nn":
+            return []
+        surfaces = np.zeros(N_U)
+        surfaces[list(actuators.SURFACES)] = xi0[N_G:]
+        out = outside_envelope(inp.x_hat, surfaces)
+        names = tuple(e.argument for e in out)
+        if names == self._outside:
+            return []
+        self._outside = names
+        if not out:
+            return [("envelope_returned", f"back inside the NN surrogate's envelope at t = "
+                     f"{inp.t_s:.3f} s")]
+        what = "; ".join(f"{e.argument} = {e.value:.4g} outside [{e.allowed[0]:.4g}, "
+                         f"{e.allowed[1]:.4g}]" for e in out)
+        return [("envelope_left", f"outside the NN surrogate's envelope at t = {inp.t_s:.3f} s: "
+                 f"{what}")]
 
     def _disturbance(self, inp: ControlInput) -> np.ndarray:
         if not self.o.offset_free:

@@ -111,6 +111,26 @@ def test_a_failed_qp_falls_back_to_the_shifted_plan():
     assert np.all(np.isfinite(u))
 
 
+def test_leaving_the_surrogates_envelope_is_an_event_not_silence():
+    """The NN NMPC stepped at trim, at alpha 50 deg (the tables and the networks end at 45 deg),
+    and at trim again: one event out naming alpha and its range, one back, none in between."""
+    from aircraft.jsbsim_plant import JSBSimPlant
+
+    trim = JSBSimPlant(0.01).trim(500.0, 15000.0)
+    c = Nmpc(NmpcOptions(), 0.02, trim.u, trim.vt_fps)
+    high = trim.x.copy()
+    high[S.ALPHA] = 50.0 * DEG
+    kinds = []
+    for k, x in enumerate((trim.x, high, high, trim.x)):
+        _, d = c.step(ControlInput(0.02 * k, x, trim.u.copy(), {"alpha": trim.x[S.ALPHA]},
+                                   trim.u.copy()))
+        kinds.append([(kd, txt) for kd, txt in d.events if kd.startswith("envelope")])
+    assert kinds[0] == [] and kinds[2] == []
+    assert [kd for kd, _ in kinds[1]] == ["envelope_left"]
+    assert "aero/alpha-rad = 0.8727 outside [-0.175, 0.785]" in kinds[1][0][1]
+    assert [kd for kd, _ in kinds[3]] == ["envelope_returned"]
+
+
 def test_the_target_is_an_equilibrium_of_the_disturbed_model():
     """eqs. 5.26-5.28: at the target the model's alpha, beta, p, q, r and bank stand still."""
     pm = build("tables")
