@@ -174,6 +174,7 @@ def _layers() -> list[tuple[float, float, float, float]]:
 
 
 _LAYER_TABLE = _layers()
+_LAYERS = np.array(_LAYER_TABLE, float)  # (base ft, base T R, lapse R/ft, base P psf)
 
 
 def atmosphere(h_ft):
@@ -181,9 +182,19 @@ def atmosphere(h_ft):
 
     Layers below 71 km geopotential; the controller envelope lives in the first two.
     """
-    is_sym = isinstance(h_ft, ca.SX | ca.MX)
-    exp = ca.exp if is_sym else np.exp
-    where = ca.if_else if is_sym else np.where
+    if not isinstance(h_ft, ca.SX | ca.MX):  # numpy: each altitude's layer looked up
+        hg = np.asarray(h_ft, float) * EARTH_RADIUS_FT / (EARTH_RADIUS_FT + np.asarray(h_ft, float))
+        hb, tb, lapse, pb = (_LAYERS[:, j] for j in range(4))
+        i = np.clip(np.searchsorted(hb, hg, side="right") - 1, 0, len(hb) - 1)
+        dh = hg - hb[i]
+        T = tb[i] + lapse[i] * dh
+        iso = lapse[i] == 0.0
+        power = -G0_FPS2 / (_R_ENG * np.where(iso, 1.0, lapse[i]))
+        P = np.where(iso, pb[i] * np.exp(-G0_FPS2 * dh / (_R_ENG * tb[i])),
+                     pb[i] * (T / tb[i]) ** power)
+        rho = P / (_R_ENG * T)
+        return T, P, rho, np.sqrt(_GAMMA * _R_ENG * T)
+    exp, where = ca.exp, ca.if_else
     hg = h_ft * EARTH_RADIUS_FT / (EARTH_RADIUS_FT + h_ft)
     T = P = None
     for i in range(len(_LAYER_TABLE) - 1, -1, -1):  # top layer first, lower ones override
