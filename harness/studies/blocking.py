@@ -528,7 +528,7 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
                    help="LQR blocking threshold, rad (default: 0.001 for reproduce, "
                    "0.001, 3e-4, 1e-4 for mimo; sweep has its own list)")
     p.add_argument("--repeats", type=int, default=3,
-                   help="fly each run this many times; compute is the median (default 3)")
+                   help="fly each run this many times; compute is the median")
     p.add_argument("--options", type=json.loads, default={},
                    help='extra controller options as JSON, e.g. \'{"r": [1.0]}\'')
     p.add_argument("--plant", default="linear", help="mimo only: linear (default) or jsbsim")

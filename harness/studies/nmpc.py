@@ -193,7 +193,7 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
                    "LMPC and the dissertation; lyapunov: the optimal cost from random starts")
     p.add_argument("--out", type=Path, default=None,
                    help="log/plot folder (default logs/nmpc/flights or logs/nmpc/lyapunov)")
-    p.add_argument("--runs", type=int, default=20, help="lyapunov: random starts (default 20)")
+    p.add_argument("--runs", type=int, default=20, help="lyapunov: random starts")
     p.add_argument("--seed", type=int, default=0, help="lyapunov: seed of the starts")
     p.add_argument("--no-plots", action="store_true")
     add_backend_options(p)
