@@ -86,7 +86,7 @@ class NmpcOptions:
     beta_deg: float = 0.5
     phi_deg: float = 2.0
     p_dps: float = 10.0
-    q_dps: float = 5.0
+    q_dps: float = 4.0  # 5: 2.1 % overshoot at 40 deg (noisy sensors + UKF), 4: 1.7 %
     r_dps: float = 5.0
     vt_fps: float = 1e3  # speed error: the throttle holds it through the target, not this
     speed_tau_s: float = 5.0  # the target throttle recovers the reference speed at this rate

@@ -53,7 +53,7 @@ def test_pullup_30_on_alpha_psi_sensing_meets_its_criteria(tmp_path):
 def test_pullup_40_with_the_nn_surrogate_close_to_the_goal(tmp_path):
     """The default controller (NN aero) on the issue's goal case, noisy full sensors + UKF:
     goal tr <= 0.8 s, ts <= 1.5 s, OS <= 2 %, no violations, no steady-state error. The
-    tolerances below are what it must keep (measured 0.87 / 1.57 / 0.7 %)."""
+    tolerances below are what it must keep (measured 0.87 / 1.58 / 1.7 %)."""
     m, _ = _fly(tmp_path, "nn40", maneuver="pullup", controller="nmpc", sensors="full",
                 estimator="ukf", target_deg=40.0)
     a = m["alpha"]
