@@ -462,7 +462,9 @@ class Nmpc:
         if self.o.aero != "nn":
             return []
         surfaces = np.zeros(N_U)
-        surfaces[list(actuators.SURFACES)] = xi0[N_G:]
+        # a surface cannot pass its stop (the tables' end too): beyond it is sensor noise
+        surfaces[list(actuators.SURFACES)] = np.clip(xi0[N_G:], -actuators.STOP_RAD,
+                                                     actuators.STOP_RAD)
         out = outside_envelope(inp.x_hat, surfaces)
         names = tuple(e.argument for e in out)
         if names == self._outside:

@@ -223,6 +223,12 @@ def surrogate_tables_function(d: AeroDefinition, s: Surrogate,
 # ---------------------------------------------------------------------------------------------
 
 
+#: Within this share of an argument's range past its edge counts as inside: the XML's
+#: breakpoints are rounded (the elevator's table ends at 0.436 rad, its stop is 25 deg =
+#: 0.43633 rad), and a surface on its stop is no excursion.
+EDGE_SLACK = 1e-3
+
+
 class Excursion(NamedTuple):
     """A table argument outside the surrogate's envelope: its value and the allowed range."""
 
@@ -256,7 +262,8 @@ def outside_envelope(point: np.ndarray, surfaces: np.ndarray | None = None,
     out = []
     for a, (lo, hi) in s.envelope().items():
         v = float(p[s.args.index(a)])
-        if not np.isfinite(v) or v < lo or (v > hi and a not in dataset.OPEN_ABOVE):
+        slack = EDGE_SLACK * (hi - lo)
+        if not np.isfinite(v) or v < lo - slack or (v > hi + slack and a not in dataset.OPEN_ABOVE):
             out.append(Excursion(a, v, (lo, hi)))
     return out
 

@@ -113,19 +113,23 @@ def test_a_failed_qp_falls_back_to_the_shifted_plan():
 
 def test_leaving_the_surrogates_envelope_is_an_event_not_silence():
     """The NN NMPC stepped at trim, at alpha 50 deg (the tables and the networks end at 45 deg),
-    and at trim again: one event out naming alpha and its range, one back, none in between."""
+    and at trim again: one event out naming alpha and its range, one back, none in between;
+    an elevator sensed past its 25 deg stop (noise: the surface cannot be there) is no event."""
     from aircraft.jsbsim_plant import JSBSimPlant
 
     trim = JSBSimPlant(0.01).trim(500.0, 15000.0)
     c = Nmpc(NmpcOptions(), 0.02, trim.u, trim.vt_fps)
     high = trim.x.copy()
     high[S.ALPHA] = 50.0 * DEG
+    past_stop = trim.u.copy()
+    past_stop[U.ELEVATOR] = -25.2 * DEG
     kinds = []
-    for k, x in enumerate((trim.x, high, high, trim.x)):
-        _, d = c.step(ControlInput(0.02 * k, x, trim.u.copy(), {"alpha": trim.x[S.ALPHA]},
+    for k, (x, surf) in enumerate(((trim.x, trim.u), (high, trim.u), (high, trim.u),
+                                   (trim.x, trim.u), (trim.x, past_stop))):
+        _, d = c.step(ControlInput(0.02 * k, x, surf.copy(), {"alpha": trim.x[S.ALPHA]},
                                    trim.u.copy()))
         kinds.append([(kd, txt) for kd, txt in d.events if kd.startswith("envelope")])
-    assert kinds[0] == [] and kinds[2] == []
+    assert kinds[0] == [] and kinds[2] == [] and kinds[4] == []
     assert [kd for kd, _ in kinds[1]] == ["envelope_left"]
     assert "aero/alpha-rad = 0.8727 outside [-0.175, 0.785]" in kinds[1][0][1]
     assert [kd for kd, _ in kinds[3]] == ["envelope_returned"]
