@@ -519,6 +519,13 @@ def trim(model: F16Model, vt_fps: float, h_ft: float, gamma_rad: float = 0.0) ->
     return ModelTrim(vt_fps, h_ft, xs, np.array([sol[2], sol[1], 0.0, 0.0]), r)
 
 
+def throttle_for_pa(pa: float) -> float:
+    """The throttle (0..1) whose steady engine power is ``pa`` (%): :func:`_pa_steady`
+    inverted (dry: Pa = 50 (2 throttle)^2 below half throttle; afterburner above)."""
+    pa = min(max(float(pa), 0.0), 100.0)
+    return 0.5 * np.sqrt(pa / 50.0) if pa <= 50.0 else 0.5 + 0.5 * (pa - 50.0) / 50.0
+
+
 def _pa_steady(throttle):
     """Steady Pa (%) for a throttle (0..1): 50 n2norm^2 dry + 50 x afterburner."""
     tpos = 2.0 * throttle

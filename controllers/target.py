@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from aircraft import actuators
+from aircraft.model import throttle_for_pa
 from aircraft.states import N_G, G, U, gravity_direction
 
 #: Columns of the model's continuous Jacobian d zdot / d(z, pos, throttle) for the unknowns.
@@ -82,15 +83,14 @@ def solve(f, z_now: np.ndarray, throttle: float, d: np.ndarray, alpha: float, be
             step = np.linalg.lstsq(J, -e, rcond=None)[0]
         v = v + step
         v[3:] = np.clip(v[3:], lower, upper)
-        # speed: (Pa, throttle) with Vt_dot = Pa_dot = 0
-        es = zdot[[G.VT, G.PA]] - [vt_rate, 0.0]
-        Js = jac[np.ix_([G.VT, G.PA], [G.PA, N_G + 3])]
-        try:
-            ds = np.linalg.solve(Js, -es)
-        except np.linalg.LinAlgError:
-            ds = np.linalg.lstsq(Js, -es, rcond=None)[0]
-        z[G.PA] = float(np.clip(z[G.PA] + ds[0], 0.0, 100.0))
-        throttle = float(np.clip(throttle + ds[1], 0.0, 1.0))
+        # speed: the power that gives Vt_dot = vt_rate (thrust rises with power over 0..100),
+        # then the throttle whose steady power that is. Not Newton on (Pa, throttle) together:
+        # the throttle has no local effect on the dry spool above half throttle nor on the
+        # afterburner below it, and from there Newton threw the throttle to full and held it
+        dvt_dpa = jac[G.VT, G.PA]
+        if dvt_dpa > 1e-9:
+            z[G.PA] = float(np.clip(z[G.PA] - (zdot[G.VT] - vt_rate) / dvt_dpa, 0.0, 100.0))
+        throttle = throttle_for_pa(z[G.PA])
     z[[G.P, G.Q, G.R]] = v[:3]
     return Target(z, v[3:].copy(), throttle, res, k)
 

@@ -153,6 +153,34 @@ def test_the_target_is_an_equilibrium_of_the_disturbed_model():
     assert t.pos[0] < trim.u[U.ELEVATOR]  # more trailing edge up than trim, to hold 30 deg
 
 
+def test_the_target_throttle_gives_the_speed_change_asked():
+    """The speed part of the target: the throttle whose steady power makes Vt_dot the rate
+    asked, monotone in it, at idle or full only where the engine cannot do it. (A joint
+    Newton on power and throttle threw the throttle to full from a start 20 ft/s fast and
+    held it there: the aircraft accelerated to 640 ft/s while holding trim.)"""
+    from aircraft.jsbsim_plant import JSBSimPlant
+    from aircraft.states import G
+
+    pm = build("tables")
+    f = tgt.buffered_f(pm.f)
+    trim = JSBSimPlant(0.01).trim(500.0, 15000.0)
+    z = to_gravity_form(trim.x)
+    z[G.VT] += 20.0
+    d = np.zeros(5)
+    throttles = []
+    for rate in (-8.0, -4.0, -1.0, 0.0, 1.0, 4.0, 40.0):  # ft/s^2
+        t = tgt.solve(f, z, float(trim.u[U.THROTTLE]), d, trim.x[S.ALPHA], 0.0, 0.0,
+                      np.full(3, -0.5), np.full(3, 0.5), iters=10, vt_rate=rate)
+        vt_dot = float(np.asarray(pm.f(t.z, t.pos, t.throttle, d)[0]).ravel()[G.VT])
+        if 0.0 < t.throttle < 1.0:
+            assert abs(vt_dot - rate) < 0.05, (rate, vt_dot)
+        else:  # saturated: the engine cannot give the rate; the sign says which end
+            assert (t.throttle == 0.0) == (vt_dot > rate), (rate, vt_dot, t.throttle)
+        throttles.append(t.throttle)
+    assert np.all(np.diff(throttles) >= 0.0), throttles
+    assert throttles[0] == 0.0 and throttles[-1] == 1.0 and 0.0 < throttles[3] < 1.0
+
+
 def test_hpipm_and_daqp_solve_the_same_unblocked_qp():
     """The two QP solvers of :mod:`controllers.rti` agree on one linearised NMPC problem
     when every interval's input is free (blocks of one)."""
