@@ -279,39 +279,49 @@ def _default_definition() -> AeroDefinition:
 
 
 @functools.cache
-def _aero_rp_body_ft(xml_path: Path) -> np.ndarray:
+def _aero_rp_body_ft(xml_path: str | Path) -> np.ndarray:
     from aircraft.aero import parse_aero, structural_to_body_ft
     from aircraft.model import parse_mass
 
     return structural_to_body_ft(parse_aero(xml_path).aero_rp_in, parse_mass(xml_path).cg_in)
 
 
-def aero_inputs(d: AeroDefinition, x: np.ndarray, surfaces: np.ndarray) -> np.ndarray:
-    """The aero state vector (n, AERO_IN) of states (n, 11) and surface positions (n, 4), with
-    the viper plant's fixed surfaces (leading-edge flap, flaperon, speed brake, gear all 0)."""
+def aero_inputs(d: AeroDefinition, x: np.ndarray, surfaces: np.ndarray,
+                names: tuple[str, ...] = AERO_IN) -> np.ndarray:
+    """The aero state vector (n, len(names)) of states (n, 11) and surface positions (n, 4),
+    with the viper plant's fixed surfaces (leading-edge flap, flaperon, speed brake, gear all
+    0); ``names`` out of :data:`aircraft.aero.AERO_IN` (all by default), each computed only
+    when asked for (the NMPC checks its envelope every step)."""
     from aircraft.model import atmosphere
     from aircraft.states import S, U
 
     x = np.atleast_2d(np.asarray(x, dtype=float))
     surfaces = np.atleast_2d(np.asarray(surfaces, dtype=float))
-    _, _, rho, a = atmosphere(x[:, S.H])
-    rp = _aero_rp_body_ft(Path(d.xml_path))
-    phi, th = x[:, S.PHI], x[:, S.THETA]
-    z_rp = -np.sin(th) * rp[0] + np.sin(phi) * np.cos(th) * rp[1] + np.cos(phi) * np.cos(th) * rp[2]
     zero = np.zeros(len(x))
+
+    def h_b_mac() -> np.ndarray:
+        rp = _aero_rp_body_ft(d.xml_path)
+        phi, th = x[:, S.PHI], x[:, S.THETA]
+        z_rp = (-np.sin(th) * rp[0] + np.sin(phi) * np.cos(th) * rp[1]
+                + np.cos(phi) * np.cos(th) * rp[2])
+        return (x[:, S.H] - z_rp) / d.wingspan_ft
+
     vals = {
-        "vt_fps": x[:, S.VT], "alpha_rad": x[:, S.ALPHA], "beta_rad": x[:, S.BETA],
-        "p_rps": x[:, S.P], "q_rps": x[:, S.Q], "r_rps": x[:, S.R],
-        "elevator_rad": surfaces[:, U.ELEVATOR], "aileron_rad": surfaces[:, U.AILERON],
-        "rudder_rad": surfaces[:, U.RUDDER], "lef_rad": zero, "flaperon_mix_rad": zero,
-        "speedbrake_rad": zero, "gear_norm": zero,
-        "mach": x[:, S.VT] / a, "qbar_psf": 0.5 * rho * x[:, S.VT] ** 2,
-        "h_b_mac": (x[:, S.H] - z_rp) / d.wingspan_ft,
+        "vt_fps": lambda: x[:, S.VT], "alpha_rad": lambda: x[:, S.ALPHA],
+        "beta_rad": lambda: x[:, S.BETA], "p_rps": lambda: x[:, S.P],
+        "q_rps": lambda: x[:, S.Q], "r_rps": lambda: x[:, S.R],
+        "elevator_rad": lambda: surfaces[:, U.ELEVATOR],
+        "aileron_rad": lambda: surfaces[:, U.AILERON],
+        "rudder_rad": lambda: surfaces[:, U.RUDDER], "lef_rad": lambda: zero,
+        "flaperon_mix_rad": lambda: zero, "speedbrake_rad": lambda: zero,
+        "gear_norm": lambda: zero,
+        "mach": lambda: x[:, S.VT] / atmosphere(x[:, S.H])[3],
+        "qbar_psf": lambda: 0.5 * atmosphere(x[:, S.H])[2] * x[:, S.VT] ** 2,
+        "h_b_mac": h_b_mac,
     }
-    return np.stack([np.asarray(vals[n], dtype=float) for n in AERO_IN], axis=1)
+    return np.stack([np.asarray(vals[n](), dtype=float) for n in names], axis=1)
 
 
 def table_args(d: AeroDefinition, x: np.ndarray, surfaces: np.ndarray) -> np.ndarray:
     """The table arguments (n, len(d.table_args)) of states and surface positions."""
-    ain = aero_inputs(d, x, surfaces)
-    return np.stack([ain[:, AERO_IN.index(PROPERTY_TO_INPUT[a])] for a in d.table_args], axis=1)
+    return aero_inputs(d, x, surfaces, tuple(PROPERTY_TO_INPUT[a] for a in d.table_args))
