@@ -282,6 +282,23 @@ class CondensedQp:
                                                           "a": ca.Sparsity.dense(ng, nv)},
                                       opts))
         self._warm = False
+        # the rate rows' input part: block i's D on its own variables
+        self._D_rows = np.zeros((self.nb, s.ng, self.nb * nu))
+        for i in range(self.nb):
+            self._D_rows[i, :, i * nu:(i + 1) * nu] = s.D
+        self._M_rows: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _input_rows(self, M: np.ndarray) -> np.ndarray:
+        """The residuals' direct input part, (N+1, nr, nb * nu): interval k's ``M_u`` on its
+        block's variables (none on the last node). Kept while M is the same array."""
+        if self._M_rows is None or self._M_rows[0] is not M:
+            s, nu = self.shape, self.shape.nu
+            rows = np.zeros((s.N + 1, M.shape[0], self.nb * nu))
+            for k in range(s.N):
+                b = self.block_of[k] * nu
+                rows[k, :, b:b + nu] = M[:, s.nx:]
+            self._M_rows = (M, rows)
+        return self._M_rows[1]
 
     def _leaves(self, probs: list[Problem]):
         """Every leaf condensed in its own block variables ``v`` (nb * nu), all leaves at once
@@ -296,35 +313,28 @@ class CondensedQp:
         xbar = np.stack([p.xbar for p in probs])
         ubar = np.stack([p.ubar for p in probs])
         gaps = np.stack([p.gaps for p in probs])
-        # c: the states' response to the plan's own inputs and gaps, G: to the block values
+        # c: the states' response to the plan's own inputs and gaps, G: to the block values;
+        # one product per interval for both (column 0 is c)
         drive = gaps - (B @ ubar[..., None])[..., 0]  # (L, N, nx)
-        c = np.empty((L, N + 1, nx, 1))
-        G = np.zeros((L, N + 1, nx, nvl))
-        c[:, 0, :, 0] = np.stack([p.x0 for p in probs]) - xbar[:, 0]
+        cG = np.zeros((L, N + 1, nx, 1 + nvl))
+        cG[:, 0, :, 0] = np.stack([p.x0 for p in probs]) - xbar[:, 0]
         for k in range(N):
-            Ak = A[:, k]
-            np.matmul(Ak, c[:, k], out=c[:, k + 1])
-            c[:, k + 1, :, 0] += drive[:, k]
-            np.matmul(Ak, G[:, k], out=G[:, k + 1])
-            b = self.block_of[k] * nu
-            G[:, k + 1, :, b:b + nu] += B[:, k]
-        c = c[..., 0]
+            np.matmul(A[:, k], cG[:, k], out=cG[:, k + 1])
+            cG[:, k + 1, :, 0] += drive[:, k]
+            b = 1 + self.block_of[k] * nu
+            cG[:, k + 1, :, b:b + nu] += B[:, k]
+        c, G = cG[..., 0], cG[..., 1:]
         p0 = probs[0]  # the cost and the limits are the same in every leaf
-        Mx, Mu = p0.M[:, :nx], p0.M[:, nx:]
+        Mx = p0.M[:, :nx]
         e = (xbar + c) @ Mx.T - p0.goal  # (L, N+1, nr)
-        E = Mx @ G  # (L, N+1, nr, nvl)
-        for k in range(N):
-            b = self.block_of[k] * nu
-            E[:, k, :, b:b + nu] += Mu
+        E = Mx @ G + self._input_rows(p0.M)  # (L, N+1, nr, nvl)
         W = p0.W
         Ef = E.reshape(L, -1, nvl)
         H = np.swapaxes(Ef * W.reshape(1, -1, 1), 1, 2) @ Ef  # (L, nvl, nvl)
         g = np.einsum("lkr,lkrv->lv", e * W, E)
         const = 0.5 * np.sum(e * e * W, axis=(1, 2))
         st = self.starts
-        A_rows = np.einsum("gx,lkxv->lkgv", s.C, G[:, st])  # (L, nb, ng, nvl)
-        for i in range(self.nb):
-            A_rows[:, i, :, i * nu:(i + 1) * nu] += s.D
+        A_rows = np.einsum("gx,lkxv->lkgv", s.C, G[:, st]) + self._D_rows  # (L, nb, ng, nvl)
         cx = (xbar[:, st] + c[:, st]) @ s.C.T  # (L, nb, ng)
         lo = (p0.g_lo - cx).reshape(L, -1)
         hi = (p0.g_hi - cx).reshape(L, -1)
