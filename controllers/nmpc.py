@@ -71,7 +71,9 @@ class NmpcOptions:
     N: int = 20
     dt_s: float = 0.05  # shooting interval (the horizon is N * dt_s)
     aero: str = "nn"  # "nn" (the surrogate) | "tables" (JSBSim's, exact)
-    integrator: str = "rk4"  # one step per interval: rk4 | midpoint
+    # one step per interval: rk4 | midpoint (half the model evaluations; the 40 deg pull-up,
+    # herbst and the stalled herbst fly the same to 0.01 s)
+    integrator: str = "midpoint"
     #: daqp: condensed, move-blocked QP; hpipm: sparse QP, every interval free; ipopt: the
     #: whole NLP to convergence (the benchmark's baseline)
     solver: str = "daqp"
@@ -95,7 +97,7 @@ class NmpcOptions:
     rate_dps: float = 30.0  # surface rate
     terminal: float = 10.0
     budget_s: float = float("inf")  # a step slower than this falls back to the shifted plan
-    target_iters: int = 3
+    target_iters: int = 1  # Newton steps a control step, from the last target (it moves little)
     limits: str = "reported"  # reported (the limits in force) | nominal | detected (ch. 3 FD)
     fd_options: dict = field(default_factory=dict)
     #: scenarios per branching: 1 (the NMPC), or a preset of SCENARIO_SETS (3, 9), or a list
