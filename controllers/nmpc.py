@@ -8,9 +8,10 @@ Every control step:
 2. the offset-free target (:mod:`controllers.target`): the quasi-steady maneuver with which
    the *disturbed* model holds the references;
 3. the last plan, shifted to the new time grid, is linearised at every node (one compiled
-   call for all N intervals) and ONE structured QP is solved for the correction
-   (:mod:`controllers.rti`, HPIPM): Gauss-Newton on a least-squares tracking cost of the
-   target, the actuators' position limits in force and rate limits as constraints;
+   call for all N intervals) and ONE QP is solved for the correction (:mod:`controllers.rti`:
+   condensed and move-blocked by DAQP, the default, or sparse by HPIPM): Gauss-Newton on a
+   least-squares tracking cost of the target, the actuators' position limits in force and
+   rate limits as constraints;
 4. the plan's first command is applied; a failed QP (or one over its time budget) falls back
    to the shifted previous plan, and says so in the log.
 

@@ -34,6 +34,7 @@ from aircraft.states import N_G, G, U, gravity_direction
 #: Columns of the model's continuous Jacobian d zdot / d(z, pos, throttle) for the unknowns.
 _UNKNOWN_COLS = [G.P, G.Q, G.R, N_G, N_G + 1, N_G + 2]
 _EQ_ROWS = [G.ALPHA, G.BETA, G.P, G.Q, G.R]
+_EQ_BLOCK = np.ix_(_EQ_ROWS, _UNKNOWN_COLS)
 
 
 @dataclass
@@ -76,7 +77,7 @@ def solve(f, z_now: np.ndarray, throttle: float, d: np.ndarray, alpha: float, be
         res = float(np.max(np.abs(e)))
         if res < tol:
             break
-        J = np.vstack([jac[np.ix_(_EQ_ROWS, _UNKNOWN_COLS)], [c, s * sp, s * cp, 0, 0, 0]])
+        J = np.vstack([jac[_EQ_BLOCK], [c, s * sp, s * cp, 0, 0, 0]])
         try:
             step = np.linalg.solve(J, -e)
         except np.linalg.LinAlgError:  # singular (a surface without effect): least squares
