@@ -32,7 +32,6 @@ from enum import IntEnum
 import casadi as ca
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
-from filterpy.kalman.unscented_transform import unscented_transform
 from scipy.linalg import cholesky
 
 from aircraft import actuators
@@ -196,12 +195,14 @@ class _Ukf(UnscentedKalmanFilter):
 
     def update(self, z, R=None, UT=None, hx=None, **hx_args) -> None:
         sigmas_h = self._hx_all(self.sigmas_f)
-        zp, S = unscented_transform(sigmas_h, self.Wm, self.Wc, R, self._z_mean,
-                                    self._residual_z)
+        # filterpy's unscented_transform with a residual function loops over the sigma
+        # points; the wrapped residual works on all of them at once
+        zp = self._z_mean(sigmas_h, self.Wm)
+        dz = self._residual_z(sigmas_h, zp)
+        S = (dz * self.Wc[:, None]).T @ dz + (self.R if R is None else R)
         self.S = S
         self.SI = np.linalg.inv(S)
         dx = self.sigmas_f - self.x
-        dz = self._residual_z(sigmas_h, zp)
         Pxz = (dx * self.Wc[:, None]).T @ dz
         self.K = Pxz @ self.SI
         self.y = self._residual_z(z, zp)
