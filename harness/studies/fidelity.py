@@ -190,6 +190,7 @@ def error_maps(d: aero.AeroDefinition, s: export.Surrogate, out_dir: Path,
     """Error maps of the 2-D tables: |surrogate - table| / range over each table's box (one
     panel per table, one figure per pair of arguments), as PNG files in ``out_dir``."""
     plt = pyplot()
+    from matplotlib.colors import LogNorm
 
     out_dir.mkdir(parents=True, exist_ok=True)
     env = dataset.envelope(d)
@@ -208,16 +209,26 @@ def error_maps(d: aero.AeroDefinition, s: export.Surrogate, out_dir: Path,
         vals = s.tables(full)
         fig, axes = plt.subplots(1, len(tabs), figsize=(2.8 * len(tabs) + 1.2, 3.2),
                                  squeeze=False, constrained_layout=True)
-        for i, (ax, (j, t)) in enumerate(zip(axes[0], tabs, strict=True)):
-            ref = t.lookup_many(pts)
-            err = np.abs(vals[:, j] - ref) / max(np.ptp(t.data), 1e-12)
-            im = ax.pcolormesh(g1 / DEG, g0 / DEG, 100 * err.reshape(n, n), shading="auto",
-                               vmin=0, vmax=100 * fidelity.MAX_TARGET, cmap="magma")
+        errs = [np.abs(vals[:, j] - t.lookup_many(pts)) / max(np.ptp(t.data), 1e-12)
+                for j, t in tabs]
+        # one logarithmic scale for the figure, 0.01 % up to its worst error (a linear 0..3 %
+        # scale left a good surrogate black); a miss shows as the contour at the target
+        vmax = max(100 * max(float(e.max()) for e in errs), 0.02)
+        norm = LogNorm(vmin=0.01, vmax=vmax)
+        for i, (ax, (_, t), err) in enumerate(zip(axes[0], tabs, errs, strict=True)):
+            e = 100 * err.reshape(n, n)
+            im = ax.pcolormesh(g1 / DEG, g0 / DEG, np.maximum(e, 0.01), shading="auto",
+                               norm=norm, cmap="magma")
+            if e.max() > 100 * fidelity.MAX_TARGET:
+                ax.contour(g1 / DEG, g0 / DEG, e, levels=[100 * fidelity.MAX_TARGET],
+                           colors="cyan", linewidths=0.8)
             ax.set_title(f"{t.name}: max {100 * err.max():.2f} %", fontsize=9)
             ax.set_xlabel(f"{n1} (deg)")
             if i == 0:
                 ax.set_ylabel(f"{n0} (deg)")
-        fig.colorbar(im, ax=axes[0].tolist(), label="|error| (% of range)")
+        fig.colorbar(im, ax=axes[0].tolist(), label="|error|, % of range")
+        fig.suptitle(f"surrogate vs table over the box (target: max {100 * fidelity.MAX_TARGET:g}"
+                     " % of range; missed where outlined in cyan)", fontsize=9)
         p = out_dir / f"error_map_{n0}_{n1}.png"
         fig.savefig(p, dpi=110)
         plt.close(fig)
