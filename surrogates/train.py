@@ -607,9 +607,12 @@ def train(out: Path, seed: int = 0, arch: Architecture = ARCHITECTURE, log=print
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="viper surrogate train", description=__doc__.split("\n")[0])
-    ap.add_argument("--out", type=Path, default=export.DEFAULT_ARTEFACT)
-    ap.add_argument("--seed", type=int, default=0)
+    ap = argparse.ArgumentParser(prog="viper surrogate train", description=__doc__.split("\n")[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--out", type=Path, default=export.DEFAULT_ARTEFACT,
+                    help="the artefact to write (.npz, its card .json beside it)")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="torch's seed: the committed artefact is seed 0 (bit-reproducible)")
     a = ap.parse_args(argv)
     train(a.out, a.seed, log=lambda m: print(m, flush=True))
     return 0

@@ -336,15 +336,18 @@ def main(argv: list[str] | None = None) -> int:
     """``viper fidelity [--artefact A] [--log LOG ...] [--json] [--plots DIR]``; exit 1 on a
     missed target."""
     ap = argparse.ArgumentParser(prog="viper fidelity",
-                                 description="Surrogate and model fidelity against JSBSim")
-    ap.add_argument("--artefact", type=Path, default=export.DEFAULT_ARTEFACT)
+                                 description="Surrogate and model fidelity against JSBSim",
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--artefact", type=Path, default=export.DEFAULT_ARTEFACT,
+                    help="the surrogate artefact (.npz) to check")
     ap.add_argument("--log", action="append", default=[], help="MCAP run log (repeatable)")
     ap.add_argument("--json", action="store_true", help="print the report as JSON")
     ap.add_argument("--plots", type=Path, default=None, help="write PNG plots to this folder")
-    ap.add_argument("--seed", type=int, default=12345)
+    ap.add_argument("--seed", type=int, default=12345, help="seed of the uniform points")
     ap.add_argument("--points", type=int, default=20000,
                     help="uniform random points per table (the other samplings are fixed)")
-    ap.add_argument("--no-prediction", action="store_true")
+    ap.add_argument("--no-prediction", action="store_true",
+                    help="skip the open-loop prediction check (flies JSBSim; the slow part)")
     a = ap.parse_args(argv)
     rep = fidelity_report(a.artefact, a.log, seed=a.seed, n_points=a.points,
                           prediction=not a.no_prediction, plots_dir=a.plots)
