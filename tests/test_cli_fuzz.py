@@ -95,6 +95,7 @@ BAD = [
     ("run-estimator", "run pullup --estimator kalman", "'kalman'"),
     ("run-fault", "run pullup --fault wing-off", "'wing-off'"),
     ("run-misfit", "run herbst --plant linear", "plant 'linear'"),
+    ("run-estimator-option", "run pullup --estimator-option initial_error=0", "initial_error"),
     # ---- run: numbers
     ("run-vt-nan", "run pullup --vt nan", "'nan'"),
     ("run-vt-negative", "run pullup --vt -5", "'-5'"),
