@@ -254,6 +254,8 @@ def outside_envelope(point: np.ndarray, surfaces: np.ndarray | None = None,
     """
     s = s if s is not None else _default_surrogate()
     p = np.asarray(point, dtype=float).ravel()
+    if len(p) != len(s.args) and surfaces is not None and _surely_inside(p, surfaces, s):
+        return []
     if len(p) != len(s.args):
         if surfaces is None:
             raise ValueError(f"a state ({len(p)} values) needs the surfaces too, or pass the "
@@ -267,6 +269,29 @@ def outside_envelope(point: np.ndarray, surfaces: np.ndarray | None = None,
         if not np.isfinite(v) or v < lo - slack or (v > hi + slack and a not in dataset.OPEN_ABOVE):
             out.append(Excursion(a, v, (lo, hi)))
     return out
+
+
+#: The least speed of sound (ft/s) of the standard atmosphere below 200 000 ft, rounded down
+#: (it is 873 at the top): below that height no speed under ``A_MIN_FPS`` times the envelope's
+#: highest Mach can be outside it.
+A_MIN_FPS = 850.0
+
+
+def _surely_inside(x: np.ndarray, surfaces: np.ndarray, s: Surrogate) -> bool:
+    """A state (11) that is inside the envelope by what can be read off it directly (alpha,
+    beta, elevator; Mach bounded by the least speed of sound; h/b > 0 well above the ground),
+    without the atmosphere: the common case, checked in a few microseconds every NMPC step.
+    False means "compute it", not "outside"."""
+    from aircraft.states import S, U
+
+    env = s.envelope()
+    for arg, v in (("aero/alpha-rad", x[S.ALPHA]), ("aero/beta-rad", x[S.BETA]),
+                   ("fcs/elevator-pos-rad", surfaces[U.ELEVATOR])):
+        if arg in env and not env[arg][0] <= v <= env[arg][1]:
+            return False
+    mach = env.get("velocities/mach")
+    return (100.0 < x[S.H] < 200000.0 and x[S.VT] >= 0.0
+            and (mach is None or (mach[0] <= 0.0 and x[S.VT] <= A_MIN_FPS * mach[1])))
 
 
 @functools.cache

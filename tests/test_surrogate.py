@@ -128,6 +128,25 @@ def test_outside_envelope(d, surrogate):
         export.outside_envelope(x, s=surrogate)
 
 
+def test_the_envelope_checks_quick_path_agrees_with_the_full_one(d, surrogate):
+    """A state's check first reads what it can off the state (alpha, beta, elevator; Mach
+    bounded by the least speed of sound): on 3000 random states, inside and outside every
+    argument, near the ground and above Mach 1.8, it answers as the full computation does."""
+    rng = np.random.default_rng(1)
+    n_out = 0
+    for _ in range(3000):
+        x = np.zeros(11)
+        x[S.ALPHA], x[S.BETA] = rng.uniform(-15, 50) * DEG, rng.uniform(-35, 35) * DEG
+        x[S.PHI], x[S.THETA] = rng.uniform(-1, 1), rng.uniform(-1, 1)
+        x[S.VT], x[S.H] = rng.uniform(50, 2200), rng.uniform(-50, 80000)
+        u = np.zeros(4)
+        u[U.ELEVATOR] = rng.uniform(-27, 27) * DEG
+        got = export.outside_envelope(x, u, s=surrogate, d=d)
+        assert got == export.outside_envelope(export.table_args(d, x, u), s=surrogate), (x, u)
+        n_out += bool(got)
+    assert 1000 < n_out < 2900  # both answers were asked for
+
+
 def test_no_torch_at_run_time():
     """Loading the surrogate into the model never imports torch."""
     code = ("import sys; from surrogates import export; from aircraft import model, aero; "
