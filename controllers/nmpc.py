@@ -456,7 +456,7 @@ class Nmpc:
         sensed = np.asarray(inp.surfaces)[list(actuators.SURFACES)]
         pos = np.where(np.isfinite(sensed), sensed, self._pos)
         self._pos = pos
-        return np.r_[to_gravity_form(inp.x_hat), pos]
+        return np.concatenate((to_gravity_form(inp.x_hat), pos))
 
     def _envelope_events(self, inp: ControlInput, xi0: np.ndarray) -> list[tuple[str, str]]:
         """An event when the state leaves the NN surrogate's envelope, and one when it returns:
@@ -516,8 +516,9 @@ class Nmpc:
         ask for more than a 90 deg change of bank.)"""
         N = self.o.N
         self._M[2, G.GY], self._M[2, G.GZ] = np.cos(phi_r), -np.sin(phi_r)
-        goal = np.r_[tg.z[G.ALPHA], tg.z[G.BETA], 0.0, tg.z[G.P], tg.z[G.Q], tg.z[G.R],
-                     self.vt_ref, tg.pos, tg.throttle, 0.0, 0.0, 0.0]
+        z, pos = tg.z, tg.pos
+        goal = np.array([z[G.ALPHA], z[G.BETA], 0.0, z[G.P], z[G.Q], z[G.R], self.vt_ref,
+                         pos[0], pos[1], pos[2], tg.throttle, 0.0, 0.0, 0.0])
         return self._W, np.broadcast_to(goal, (N + 1, goal.size))
 
 

@@ -371,8 +371,8 @@ class CondensedQp:
         call.arg("lba")[:] = lo.ravel()
         call.arg("uba")[:] = hi.ravel()
         n_blocks = tree.n_var_blocks
-        call.arg("lbx")[:] = np.tile(p0.u_lo, n_blocks)
-        call.arg("ubx")[:] = np.tile(p0.u_hi, n_blocks)
+        call.arg("lbx").reshape(n_blocks, -1)[:] = p0.u_lo
+        call.arg("ubx").reshape(n_blocks, -1)[:] = p0.u_hi
         if not self._warm:
             call.arg("x0")[:] = np.clip(np.tile(p0.ubar[0], n_blocks), call.arg("lbx"),
                                         call.arg("ubx"))

@@ -64,7 +64,7 @@ def solve(f, z_now: np.ndarray, throttle: float, d: np.ndarray, alpha: float, be
         v = np.zeros(6)
         v[3:] = np.clip(0.0, lower, upper)
     else:
-        v = np.r_[guess.z[[G.P, G.Q, G.R]], guess.pos]
+        v = np.concatenate((guess.z[[G.P, G.Q, G.R]], guess.pos))
         z[G.PA], throttle = guess.z[G.PA], guess.throttle
     c, s = np.cos(theta), np.sin(theta)
     sp, cp = np.sin(phi), np.cos(phi)
@@ -73,7 +73,7 @@ def solve(f, z_now: np.ndarray, throttle: float, d: np.ndarray, alpha: float, be
     for k in range(1, iters + 1):  # noqa: B007 - k is reported
         z[[G.P, G.Q, G.R]] = v[:3]
         zdot, jac = f(z, v[3:], throttle, d)
-        e = np.r_[zdot[_EQ_ROWS], c * v[0] + s * (v[1] * sp + v[2] * cp)]
+        e = np.append(zdot[_EQ_ROWS], c * v[0] + s * (v[1] * sp + v[2] * cp))
         res = float(np.max(np.abs(e)))
         if res < tol:
             break
