@@ -54,6 +54,19 @@ def lag_discrete(dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     return a, 1.0 - a
 
 
+def command_for_rate(pos, rate):
+    """The command that moves each surface at ``rate`` (rad/s) from ``pos`` (rad): ``pos +
+    rate / lag``, since the lag's ``pos_dot = lag (cmd - pos)``. numpy or CasADi.
+
+    With ``|rate|`` within :data:`RATE_RAD_S` the plant's rate limiter stays idle, and a
+    command that follows the position this way (sampled fast against the lag) ramps the
+    surface at ``rate``: the fastest the plant's actuator moves. A command held over an
+    interval ``h`` cannot: the rate decays as the position nears it, to an average of
+    ``(1 - exp(-lag h)) / (lag h)`` of its start (0.82 at 20 ms, 0.72 at 35 ms)."""
+    lag = ca.DM(LAG_RAD_S) if isinstance(rate, ca.SX | ca.MX) else LAG_RAD_S
+    return pos + rate / lag
+
+
 def surface_rate(pos: np.ndarray, cmd: np.ndarray) -> np.ndarray:
     """Initial rate (rad/s) of each surface towards ``cmd`` from ``pos`` (both per surface):
     the quantity the rate limit bounds."""

@@ -367,6 +367,53 @@ def build_table_function(d: AeroDefinition) -> ca.Function:
     return ca.Function("aero_tables", [targs], [ca.vertcat(*vals)], ["targs"], ["tvals"])
 
 
+def _smooth_ramp(u: ca.SX, w: float) -> ca.SX:
+    """``max(u, 0)`` with its corner replaced by a parabola over ``|u| < w`` (C1, off by at
+    most ``w / 4`` at ``u = 0``, exact for ``|u| >= w``)."""
+    a = ca.fmin(ca.fmax(u + w, 0.0), 2.0 * w)
+    return a * a / (4.0 * w) + ca.fmax(u - w, 0.0)
+
+
+def _smooth_hats(x: ca.SX, grid: np.ndarray, corner: float) -> ca.SX:
+    """The clamped linear interpolation's weights of each grid point at ``x``, their corners
+    (at each grid point, and the clamps at the ends) rounded over ``corner`` times the
+    narrower neighbouring cell. Weights still sum to one."""
+    g = np.asarray(grid, float)
+    cells = np.diff(g)
+    widths = corner * np.minimum(np.r_[cells[0], cells], np.r_[cells, cells[-1]])
+    ramps = ca.vertcat(*[_smooth_ramp(x - gi, wi) for gi, wi in zip(g, widths, strict=True)])
+    clamp = ramps[:-1] - ramps[1:]  # each cell's share of x, in [0, cell]
+    slopes = (np.eye(len(g))[1:] - np.eye(len(g))[:-1]).T / cells  # (m, m-1)
+    return ca.DM(np.eye(len(g))[0]) + ca.mtimes(ca.DM(slopes), clamp)
+
+
+def build_smooth_table_function(d: AeroDefinition, corner: float = 0.05) -> ca.Function:
+    """:func:`build_table_function` with every corner of the linear interpolation rounded:
+    over ``corner`` (a share of the neighbouring cells) around each breakpoint and table end.
+
+    For solvers that need smooth derivatives (a Newton method cycles when an optimum sits on a
+    breakpoint, and the F-16's alpha grid is every 5 deg: 30, 40 and 45 deg are breakpoints).
+    Differs from the tables only within ``corner`` of a breakpoint, by at most a quarter of
+    the smoothing width times the jump of slope there; equal elsewhere.
+    """
+    targs = ca.SX.sym("targs", len(d.table_args))
+    idx = {a: i for i, a in enumerate(d.table_args)}
+    hats: dict[tuple, ca.SX] = {}
+
+    def weights(arg: str, grid: np.ndarray) -> ca.SX:
+        key = (arg, tuple(np.asarray(grid).tolist()))
+        if key not in hats:
+            hats[key] = _smooth_hats(targs[idx[arg]], grid, corner)
+        return hats[key]
+
+    vals = []
+    for t in d.tables:
+        w = [weights(a, g) for a, g in zip(t.args, t.grids, strict=True)]
+        data = ca.DM(np.asarray(t.data, float))
+        vals.append(ca.dot(data, w[0]) if len(w) == 1 else ca.dot(w[0], ca.mtimes(data, w[1])))
+    return ca.Function("aero_tables_smooth", [targs], [ca.vertcat(*vals)], ["targs"], ["tvals"])
+
+
 def table_args_expr(d: AeroDefinition, ain: ca.SX) -> ca.SX:
     """The table arguments as expressions of the aerodynamic state vector."""
     return ca.vertcat(*[ain[AERO_IN.index(PROPERTY_TO_INPUT[a])] for a in d.table_args])

@@ -377,20 +377,37 @@ def _add_metrics(sub: argparse._SubParsersAction) -> None:
     p.add_argument("logs", type=Path, nargs="+", metavar="LOG", help="a run's .mcap log")
     p.add_argument("--json", action="store_true", help="print JSON instead (code units, named "
                    "in its 'units' map): one object for one log, a list for several")
+    p.add_argument("--bound", type=Path, metavar="FILE.json", help="a `viper bound` result: "
+                   "each run's alpha rise and settling time also as a ratio to it (JSON: "
+                   "'bound_ratios')")
     p.set_defaults(func=cmd_metrics)
 
 
 def cmd_metrics(a: argparse.Namespace) -> int:
     from harness.metrics import run_metrics
-    from harness.report import failed_criteria, table
+    from harness.report import (
+        bound_text,
+        failed_criteria,
+        labels,
+        load_bound,
+        ratios_to_bound,
+        table,
+    )
 
+    bound = None if a.bound is None else load_bound(a.bound)
     runs = [_read_log(p) for p in a.logs]
     ms = [run_metrics(r) for r in runs]
+    if bound is not None:
+        for m in ms:
+            m["bound_ratios"] = ratios_to_bound(m, bound)
     if a.json:
         data = ms[0] if len(ms) == 1 else ms
         print(json.dumps(data, indent=2, default=float))
     else:
         print(table(runs, ms))
+        if bound is not None:
+            for label, m in zip(labels(runs), ms, strict=True):
+                print(bound_text(label, m["bound_ratios"]))
     return EXIT_CRITERIA if any(failed_criteria(m) for m in ms) else EXIT_OK
 
 

@@ -95,6 +95,9 @@ ENTRIES: dict[tuple[str, str], Entry] = {(e.kind, e.name): e for e in (
           "chapter-3 fault detector (ch. 6.5)", "controllers.nmpc:make",
           tracks={_F16: ("alpha", "beta", "phi")}, lateral=True,
           kwargs={"smpc": True, "fd": True}),
+    Entry("controller", "replay", "replays a command time series open loop on the F-16 "
+          "(options t_s, u, start_s; viper bound flies its optimum with it)",
+          "controllers.replay:make", tracks={_F16: ()}, lateral=True),
     # --------------------------------------------------------------------------- estimators
     Entry("estimator", "passthrough", "the measurement is the estimate (needs every state "
           "measured)", "controllers.estimators:make", sensors=("full", "truth")),
@@ -121,6 +124,9 @@ ENTRIES: dict[tuple[str, str], Entry] = {(e.kind, e.name): e for e in (
           "(viper compare)", "harness.studies.compare:add_subcommand"),
     Entry("study", "blocking", "chapter 4: move blocking beside section 4.4, e_th sweeps, MIMO "
           "(viper blocking)", "harness.studies.blocking:add_subcommand"),
+    Entry("study", "bound", "the physical limit: least-time pull-up and Herbst reversal under "
+          "the plant's actuators, replayed on JSBSim (viper bound)",
+          "harness.studies.bound:add_subcommand"),
     Entry("study", "campaign", "many runs from a spec (grids, seeded draws) on a local pool or "
           "Ray, resumable, with a report (viper campaign)",
           "harness.campaign.command:add_subcommand"),

@@ -228,3 +228,62 @@ def verdict(run: Any, m: dict[str, Any]) -> str:
     else:
         judged = f"all {len(crit)} criteria passed"
     return f"verdict: {text if status != 'ok' else 'completed'}; {judged}"
+
+
+# ----------------------------------------------------------------------- ratios to a bound
+#: The step metrics a ``viper bound`` JSON bounds (its keys, in s).
+BOUND_KEYS = ("rise_time_s", "settling_time_s")
+
+
+def load_bound(path: Path) -> dict[str, Any]:
+    """A ``viper bound`` result (:mod:`harness.studies.bound`); ``ValueError`` naming the path
+    and what is allowed for anything else."""
+    import json
+
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        why = getattr(e, "strerror", None) or type(e).__name__
+        raise ValueError(f"--bound {str(path)!r} cannot be read ({why}); allowed: the JSON "
+                         "`viper bound` writes") from None
+    if not isinstance(data, dict) or "maneuver" not in data or "final_time_s" not in data:
+        raise ValueError(f"--bound {str(path)!r} is not a `viper bound` result; allowed: the "
+                         "JSON `viper bound` writes")
+    return data
+
+
+def ratios_to_bound(metrics: dict[str, Any], bound: dict[str, Any]) -> dict[str, Any]:
+    """Each alpha step metric of ``metrics`` (:func:`harness.metrics.run_metrics`) that the
+    pull-up ``bound`` also has, as ``{"alpha": {key: {"run": s, "bound": s, "ratio": x}}}``
+    (ratio None where the run has no value: never settled); ``"warning"`` when the run steps
+    alpha to another target than the bound's. Empty for a Herbst bound (no step metric)."""
+    sig = metrics.get("alpha")
+    out: dict[str, Any] = {}
+    if bound.get("maneuver") != "pullup" or not isinstance(sig, dict):
+        return out
+    for k in BOUND_KEYS:
+        v, b = sig.get(k), bound.get(k)
+        if b is not None:
+            out.setdefault("alpha", {})[k] = {"run": v, "bound": b,
+                                              "ratio": None if v is None else v / b}
+    steps = sig.get("steps") or []
+    target = bound.get("conditions", {}).get("target_deg")
+    ref_to = steps[0].get("ref_to") if steps else None
+    if target is not None and ref_to is not None:
+        ref_deg = float(to_display("alpha", ref_to))
+        if abs(ref_deg - target) > 0.1:
+            out["warning"] = (f"the run steps alpha to {ref_deg:.1f} deg, the bound is for "
+                              f"{target:g} deg")
+    return out
+
+
+def bound_text(label: str, ratios: dict[str, Any]) -> str:
+    """:func:`ratios_to_bound`'s result as lines under ``viper metrics``'s table."""
+    def num(v: float | None, fmt: str) -> str:
+        return "-" if v is None else format(v, fmt)
+
+    lines = [f"{label}: alpha {k} {num(v['run'], '.3f')} s = {num(v['ratio'], '.2f')} x the "
+             f"bound ({v['bound']:.3f} s)" for k, v in ratios.get("alpha", {}).items()]
+    if "warning" in ratios:
+        lines.append(f"{label}: bound warning: {ratios['warning']}")
+    return "\n".join(lines) or f"{label}: no metric of this run has a bound in that file"

@@ -1,0 +1,1083 @@
+"""The physical limit: time-optimal maneuvers of the CasADi F-16 under the plant's actuators.
+
+What a controller's rise and settling times should be read against: the least time the
+airframe (table aero, which equals JSBSim's forces and moments) needs for a maneuver, with the
+plant's own actuators (:mod:`aircraft.actuators`: 20.2 rad/s lags, the rate and position limits
+of each surface) and the engine as modelled. Solved as a minimum-time optimal control problem,
+then flown open loop on JSBSim through the bridge (``controllers/replay.py``).
+
+**Transcription.** Direct multiple shooting in phases: a phase has ``n`` intervals over a free
+(or fixed) duration, the actuated model's 14 states (:data:`aircraft.actuators.N_XA`) at every
+node. Path bounds hold at the nodes. IPOPT (exact Hessian) through ``casadi.nlpsol``, every
+variable scaled to order one.
+
+**The command.** A command held over an interval cannot move a surface at its rate limit:
+keeping the plant's rate limiter idle (``|lag (cmd - pos)| <= rate``) at the interval's start,
+the rate then decays as the position nears the held command, to an average of 72 % of the
+limit over 35 ms. A 50 Hz controller whose large steps ride JSBSim's rate limiter ramps the
+surface at the full limit, and so out-ran an optimum posed that way (the LQR with a fast
+reference filter rose in 0.75 s against 0.83 s). So over each interval the command follows
+the surface, ``cmd(t) = pos(t) + v_k / lag`` (:func:`aircraft.actuators.command_for_rate`): the
+lag then moves the surface at exactly ``v_k``, and the two constraints of
+:mod:`aircraft.actuators` hold at every instant, ``|lag (cmd - pos)| = |v_k| <= rate`` and
+``lower <= cmd <= upper`` (``cmd`` is linear over the interval: checked at both ends). The
+decision variables per interval are the throttle and the three surface rates ``v_k``; the
+command the plant is given is ``cmd(t)``, replayed at 1 kHz. Over an interval the surfaces are
+exact (linear in time) and the airframe takes ``n_sub`` RK4 steps seeing them at their stage
+times.
+
+**Held fixed, and why.** The throttle is held at full afterburner (1.0) from the start: more
+thrust only helps a least-time maneuver here, and a free throttle is degenerate (0.5..1 gives
+the same thrust until the spool reaches military power, seconds away) and meets the spool
+model's steep tanh, which stalled IPOPT. The pull-up, a wings-level maneuver, holds aileron
+and rudder at zero; left free, the symmetric optimum is a saddle in their directions and
+IPOPT wandered in them without converging.
+
+**The pull-up**: three problems, each the least time of one metric of :mod:`harness.metrics`,
+so each number bounds that metric (not a property of one trajectory):
+
+* **settling** (the headline optimum, replayed on JSBSim): least ``t_c`` such that alpha is in
+  the 2 % band from ``t_c`` on. "From then on" is made precise as a **hold** phase of fixed
+  length (``hold_s``, 1 s) after the capture with alpha in the band at every node, ending in
+  equilibrium of the short period: alpha on the target, ``alpha_dot = q_dot = 0`` and the
+  elevator at rest. The issue's "pitch rate zero" is read as this: holding 40 deg of alpha at
+  500 ft/s the lift is ~4 g, the flight path turns up at ~14 deg/s and the body must turn with
+  it (q = gamma_dot), so body q = 0 is not a hold of alpha; q_dot = 0 and alpha_dot = 0 are.
+  A terminal equilibrium alone would let the optimum pass through the band on its way out; a
+  hold alone would let it drift across the band within the hold.
+* **rise** (10-90 %): to the 10 % level (alpha below it), from there to 90 % (below it: first
+  crossings), a free recovery (at most ``RECOVER_MAX_S``), the same hold; least time of the
+  second phase.
+* **time to band**: least time to the band's near edge (first entry), recovery, the same hold.
+
+Free phases the objective does not time weigh 1e-3 per second (so they are not degenerate);
+that can lengthen the timed phase only by 1e-3 of the time it saves them.
+
+**The Herbst-type reversal**: least time to a heading reversed by 180 deg, with |beta| within
+the maneuver's bound (5 deg) at every node, back to wings level (phi = p = r = 0) and alpha
+within the maneuver's 2 deg of trim. Pitch stays within 85 deg everywhere: the model's Euler
+angles are singular at 90 deg (a loop over the top is outside this model's reach).
+
+**Guesses** come from a flown run (the LQR pull-up or Herbst through the bridge, read back from
+its MCAP log): the problem's phases are laid onto the run's own crossing times; the surface
+rates are the run's.
+
+A solution is not proved global: it is feasible (a time the airframe can do, within the
+stated tolerances) and locally least (IPOPT's KKT conditions at ``tol``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from aircraft import actuators as act
+from aircraft.model import F16Model, build_model
+from aircraft.states import DEG, INPUT_NAMES, N_U, N_X, STATE_NAMES, S, U
+
+# ------------------------------------------------------------------------------- constants
+
+#: The aerodynamic tables' range: beyond it JSBSim holds the end value (no physics there).
+ALPHA_TABLE_RAD = (-10.0 * DEG, 45.0 * DEG)
+BETA_TABLE_RAD = 30.0 * DEG
+#: Pitch attitude bound: the Euler kinematics divide by cos(theta).
+THETA_MAX_RAD = 85.0 * DEG
+#: The JSBSim plant ends a run below this (aircraft.jsbsim_plant.VT_MIN_FPS).
+VT_MIN_FPS = 150.0
+#: Weight (per s) on the free phases the objective does not time.
+UNTIMED_WEIGHT = 1e-3
+#: Longest recovery after the timed phase of the rise and band problems (s).
+RECOVER_MAX_S = 3.0
+#: Scale of each augmented state (order one in IPOPT's variables).
+X_SCALE = np.array([100.0, 1, 1, 1, 1, 1, 1, 1, 1, 1000.0, 100.0, 1, 1, 1])
+#: Index of each surface's position in the augmented state (order of act.SURFACES).
+POS = tuple(range(N_X, act.N_XA))
+#: The replay's plant rate and control period: 1 kHz, so the command follows cmd(t) closely
+#: (the lag sees a 1 ms hold: 98 % of the asked rate).
+REPLAY_RATE_HZ = 1000.0
+#: Engine power (Pa, %) at which the model's afterburner lights, and the throttle that asks
+#: for military power (aircraft.model.pa_dot: N2 at maximum, no afterburner).
+AB_LIGHT_PCT = 50.0
+MILITARY = 0.5
+#: The replay starts where the maneuvers step (pullup.toml's alpha step, herbst.toml's ramp).
+REPLAY_START_S = 1.0
+
+
+# ------------------------------------------------------------------------------- problem
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One stretch of the trajectory. Bounds are ``state index -> (lo, hi)`` in code units
+    (augmented state); ``path`` at every node of the phase (both ends), ``end`` at its last
+    node; ``steady`` lists states whose time derivative is zero at its last node."""
+
+    name: str
+    n: int
+    duration_s: float | None = None  # None: free
+    timed: bool = False  # the objective is the sum of the timed phases' durations
+    path: dict[int, tuple[float, float]] = field(default_factory=dict)
+    end: dict[int, tuple[float, float]] = field(default_factory=dict)
+    steady: tuple[int, ...] = ()
+    max_s: float = 20.0  # upper bound of a free duration
+
+
+@dataclass(frozen=True)
+class Problem:
+    name: str
+    x0: np.ndarray  # (N_XA,) the start, fixed
+    phases: tuple[Phase, ...]
+    n_sub: int = 1  # RK4 steps per interval
+    throttle: float = 1.0  # held there (module docstring)
+    symmetric: bool = False  # aileron and rudder held at zero (a wings-level maneuver)
+    smooth: float = 0.0  # weight on the surfaces' mean squared rate (share of the limit)
+
+    @property
+    def n(self) -> int:
+        return sum(p.n for p in self.phases)
+
+
+@dataclass
+class Solution:
+    """An optimum: node times from the start (s), states (n+1, N_XA) and per interval the
+    throttle (n,) and surface rates (n, 3) rad/s; the commands follow (module docstring)."""
+
+    problem: Problem
+    t_s: np.ndarray
+    x: np.ndarray
+    throttle: np.ndarray
+    rate: np.ndarray
+    phase_bounds_s: dict[str, tuple[float, float]]
+    stats: dict
+
+    @property
+    def final_time_s(self) -> float:
+        return float(self.t_s[-1])
+
+    @property
+    def objective_s(self) -> float:
+        timed = {p.name for p in self.problem.phases if p.timed}
+        return float(sum(b - a for k, (a, b) in self.phase_bounds_s.items() if k in timed))
+
+    def interval(self, t: np.ndarray) -> np.ndarray:
+        """Index of the interval each time (s) falls in (the last one past the end)."""
+        k = np.searchsorted(self.t_s, np.asarray(t, float) + 1e-9, side="right") - 1
+        return np.clip(k, 0, len(self.rate) - 1)
+
+    def commands(self, t: np.ndarray) -> np.ndarray:
+        """The commands (len(t), N_U) the optimum gives the plant at times ``t`` (s)."""
+        t = np.asarray(t, float)
+        k = self.interval(t)
+        tau = np.clip(t - self.t_s[k], 0.0, None)[:, None]
+        pos = self.x[k][:, list(POS)] + self.rate[k] * tau
+        u = np.zeros((t.size, N_U))
+        u[:, U.THROTTLE] = self.throttle[k]
+        u[:, list(act.SURFACES)] = act.command_for_rate(pos, self.rate[k])
+        # The model lights the afterburner only once N2 is at military (Pa 50); JSBSim at
+        # once. To the model, military and full throttle are the same command until then; the
+        # plant gets military until the model's afterburner lights, so its engine follows the
+        # model's (module docstring).
+        ts, xs = self.simulate()
+        lit = xs[:, S.PA] >= AB_LIGHT_PCT
+        t_lit = ts[np.argmax(lit)] if lit.any() else np.inf
+        u[:, U.THROTTLE] = np.where(t < t_lit - 1e-9, np.minimum(u[:, U.THROTTLE], MILITARY),
+                                    u[:, U.THROTTLE])
+        return u
+
+    def simulate(self, dt_s: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+        """The optimum re-integrated finely (each interval in steps of at most ``dt_s``, the
+        problem's RK4): times (s) and augmented states, for metrics and comparisons."""
+        F = step_function(1)
+        ts, xs = [0.0], [self.x[0]]
+        for k in range(len(self.rate)):
+            h = self.t_s[k + 1] - self.t_s[k]
+            m = max(1, math.ceil(h / dt_s - 1e-9))
+            w = np.r_[self.throttle[k], self.rate[k]]
+            xk = self.x[k]  # restart each interval from its node: defects do not accumulate
+            for j in range(m):
+                xk = np.array(F(xk, w, h / m)).ravel()
+                ts.append(self.t_s[k] + (j + 1) * h / m)
+                xs.append(xk)
+        return np.array(ts), np.array(xs)
+
+    def as_flown(self) -> Flown:
+        """This optimum as a trajectory another problem can start from (re-integrated)."""
+        t, x = self.simulate()
+        return Flown(t, x, self.commands(t), f"optimum {self.problem.name}")
+
+
+@dataclass(frozen=True)
+class Guess:
+    """A trajectory to start from: times (s), augmented states (m, N_XA), throttle (m,) held
+    from each time on, and the time each of the problem's phases ends at (in order)."""
+
+    t_s: np.ndarray
+    x: np.ndarray
+    throttle: np.ndarray
+    phase_ends_s: tuple[float, ...]
+
+
+# ------------------------------------------------------------------------------- dynamics
+
+_MODEL: F16Model | None = None
+_STEP: dict[int, ca.Function] = {}
+#: Corners of the table interpolation rounded over this share of a cell (module docstring).
+TABLE_CORNER = 0.02
+
+
+def model() -> F16Model:
+    """The CasADi F-16 with table aero (corners rounded, module docstring), built once."""
+    global _MODEL
+    if _MODEL is None:
+        from aircraft import aero
+
+        tables = aero.build_smooth_table_function(aero.parse_aero(), TABLE_CORNER)
+        _MODEL = build_model(tables_fn=tables)
+    return _MODEL
+
+
+def step_function(n_sub: int = 1) -> ca.Function:
+    """``F(xa, w, h) -> xa_next``: ``h`` seconds with ``w = [throttle, surface rates (3)]``
+    held; the surfaces move linearly (their command follows them, module docstring), the
+    airframe takes ``n_sub`` RK4 steps seeing them at the stage times."""
+    if n_sub in _STEP:
+        return _STEP[n_sub]
+    f = model().f
+    xa = ca.SX.sym("xa", act.N_XA)
+    w = ca.SX.sym("w", 1 + act.N_ACT)
+    h = ca.SX.sym("h")
+    pos0, v = xa[N_X:], w[1:]
+    dt = h / n_sub
+
+    def air(xk: ca.SX, t: ca.SX) -> ca.SX:
+        return f(xk, ca.vertcat(w[0], pos0 + v * t))
+
+    x = xa[:N_X]
+    for i in range(n_sub):
+        t = i * dt
+        k1 = air(x, t)
+        k2 = air(x + dt / 2 * k1, t + dt / 2)
+        k3 = air(x + dt / 2 * k2, t + dt / 2)
+        k4 = air(x + dt * k3, t + dt)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    _STEP[n_sub] = ca.Function("f16_interval", [xa, w, h], [ca.vertcat(x, pos0 + v * h)],
+                               ["xa", "w", "h"], ["xa_next"])
+    return _STEP[n_sub]
+
+
+def box_bounds() -> tuple[np.ndarray, np.ndarray]:
+    """State bounds everywhere (augmented state, code units): the tables, the Euler
+    singularity, the plant's envelope. The surfaces have none: the command's bounds keep them
+    inside their stops (a surface at a stop can only move off it), and bounding both would
+    make the active constraints at a stop dependent, which IPOPT does not converge on."""
+    lo = np.full(act.N_XA, -np.inf)
+    hi = np.full(act.N_XA, np.inf)
+    lo[S.ALPHA], hi[S.ALPHA] = ALPHA_TABLE_RAD
+    lo[S.BETA], hi[S.BETA] = -BETA_TABLE_RAD, BETA_TABLE_RAD
+    lo[S.THETA], hi[S.THETA] = -THETA_MAX_RAD, THETA_MAX_RAD
+    lo[S.VT] = VT_MIN_FPS
+    lo[S.H] = 500.0
+    lo[S.PA], hi[S.PA] = 0.0, 100.0
+    return lo, hi
+
+
+# ------------------------------------------------------------------------------- solve
+
+
+def _resample(guess: Guess, problem: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The guess at the problem's nodes (phase i's nodes spread evenly over the guess's
+    [end of phase i-1, end of phase i]): states interpolated, throttle held; and the surface
+    rates that join the nodes' positions, within the rate limits."""
+    parts, start = [np.array([guess.t_s[0]])], guess.t_s[0]
+    for ph, end in zip(problem.phases, guess.phase_ends_s, strict=True):
+        parts.append(np.linspace(start, end, ph.n + 1)[1:])
+        start = end
+    tn = np.concatenate(parts)
+    x = np.column_stack([np.interp(tn, guess.t_s, guess.x[:, j]) for j in range(act.N_XA)])
+    k = np.clip(np.searchsorted(guess.t_s, tn[:-1] + 1e-9, side="right") - 1, 0, None)
+    rate = np.diff(x[:, list(POS)], axis=0) / np.diff(tn)[:, None]
+    rate = np.clip(rate, -act.RATE_RAD_S, act.RATE_RAD_S)
+    return tn, x, np.column_stack([guess.throttle[k], rate])
+
+
+def solve(problem: Problem, guess: Guess, verbose: bool = False, max_iter: int = 500,
+          tol: float = 1e-8) -> Solution:
+    """Transcribe ``problem`` (module docstring), start IPOPT from ``guess`` and return the
+    optimum with solver statistics (status, iterations, build and solve times, the largest
+    defect). ``verbose`` prints IPOPT's progress (every 10th iteration)."""
+    t_build = time.perf_counter()
+    phases, n = problem.phases, problem.n
+    F = step_function(problem.n_sub)
+    xs = ca.DM(X_SCALE)
+    free = [p for p in phases if p.duration_s is None]
+    T = ca.MX.sym("T", len(free))
+    Xn = ca.MX.sym("X", act.N_XA, n + 1)
+    W = ca.MX.sym("W", 1 + act.N_ACT, n)  # throttle, surface rates
+    X = ca.diag(xs) @ Xn
+
+    durations, h, i_free = [], [], 0
+    for p in phases:
+        if p.duration_s is None:
+            d = T[i_free]
+            i_free += 1
+        else:
+            d = ca.MX(p.duration_s)
+        durations.append(d)
+        h += [d / p.n] * p.n
+    x_next = F.map(n)(X[:, :-1], W, ca.horzcat(*h))
+    defects = ca.vec((x_next - X[:, 1:]) / ca.repmat(xs, 1, n))
+    v = W[1:, :]
+    cmd_start = act.command_for_rate(X[N_X:, :-1], v)  # cmd is linear over an interval:
+    cmd_end = act.command_for_rate(X[N_X:, 1:], v)  # inside the stops at both ends
+    g = [defects, ca.vec(cmd_start), ca.vec(cmd_end)]
+    stop = np.tile(act.STOP_RAD, n)
+    lbg = [np.zeros(act.N_XA * n), -stop, -stop]
+    ubg = [np.zeros(act.N_XA * n), stop, stop]
+
+    box_lo, box_hi = box_bounds()
+    lo, hi = np.tile(box_lo, (n + 1, 1)), np.tile(box_hi, (n + 1, 1))
+    lo[0] = hi[0] = problem.x0
+    fa = act.augmented_dynamics(model(), ca.MX)
+    k0 = 0
+    for p in phases:
+        k1 = k0 + p.n
+        for j, (a, b) in p.path.items():
+            lo[k0:k1 + 1, j] = np.maximum(lo[k0:k1 + 1, j], a)
+            hi[k0:k1 + 1, j] = np.minimum(hi[k0:k1 + 1, j], b)
+        for j, (a, b) in p.end.items():
+            lo[k1, j], hi[k1, j] = max(lo[k1, j], a), min(hi[k1, j], b)
+        if p.steady:
+            u_end = ca.MX.zeros(N_U)
+            u_end[U.THROTTLE] = W[0, k1 - 1]
+            u_end[list(act.SURFACES)] = cmd_end[:, k1 - 1]
+            xdot = fa(X[:, k1], u_end)
+            g.append(ca.vertcat(*[xdot[j] / X_SCALE[j] for j in p.steady]))
+            lbg.append(np.zeros(len(p.steady)))
+            ubg.append(np.zeros(len(p.steady)))
+        k0 = k1
+    if np.any(lo > hi):
+        raise ValueError(f"{problem.name}: contradictory state bounds")
+    cost = sum(d * (1.0 if p.timed else UNTIMED_WEIGHT)
+               for d, p in zip(durations, phases, strict=True) if p.duration_s is None)
+
+    if problem.smooth:
+        vn = v / ca.repmat(ca.DM(act.RATE_RAD_S), 1, n)
+        cost = cost + problem.smooth * ca.sumsqr(vn) / (act.N_ACT * n)
+    w_lo = np.r_[problem.throttle, -act.RATE_RAD_S]
+    w_hi = np.r_[problem.throttle, act.RATE_RAD_S]
+    if problem.symmetric:
+        for j in (U.AILERON, U.RUDDER):
+            w_lo[list(act.SURFACES).index(j) + 1] = w_hi[list(act.SURFACES).index(j) + 1] = 0.0
+    lbz = np.r_[[0.02 * p.n for p in free], (lo / X_SCALE).ravel(), np.tile(w_lo, n)]
+    ubz = np.r_[[p.max_s for p in free], (hi / X_SCALE).ravel(), np.tile(w_hi, n)]
+    _, xg, wg = _resample(guess, problem)
+    t_guess, start = [], guess.t_s[0]
+    for p, end in zip(phases, guess.phase_ends_s, strict=True):
+        if p.duration_s is None:
+            t_guess.append(min(max(end - start, 0.02 * p.n), p.max_s))
+        start = end
+    xg = np.clip(xg, lo, hi)  # a flown run may graze a bound the problem holds hard
+    z0 = np.r_[t_guess, (xg / X_SCALE).ravel(), np.clip(wg, w_lo, w_hi).ravel()]
+    z = ca.vertcat(T, ca.vec(Xn), ca.vec(W))
+    opts = {"ipopt.max_iter": max_iter, "ipopt.tol": tol, "ipopt.sb": "yes",
+            "ipopt.print_level": 5 if verbose else 0, "ipopt.print_frequency_iter": 10,
+            "print_time": False}
+    solver = ca.nlpsol(problem.name, "ipopt", {"x": z, "f": cost, "g": ca.vertcat(*g)}, opts)
+    t_build = time.perf_counter() - t_build
+    t_solve = time.perf_counter()
+    sol = solver(x0=z0, lbx=lbz, ubx=ubz, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
+    t_solve = time.perf_counter() - t_solve
+    st = solver.stats()
+    zs = np.array(sol["x"]).ravel()
+    nf = len(free)
+    x_sol = zs[nf:nf + act.N_XA * (n + 1)].reshape(n + 1, act.N_XA) * X_SCALE
+    w_sol = zs[nf + act.N_XA * (n + 1):].reshape(n, 1 + act.N_ACT)
+    bounds, t_nodes, t0, i_free = {}, [0.0], 0.0, 0
+    for p in phases:
+        d = p.duration_s if p.duration_s is not None else float(zs[i_free])
+        i_free += p.duration_s is None
+        t_nodes += list(t0 + d * np.arange(1, p.n + 1) / p.n)
+        bounds[p.name] = (t0, t0 + d)
+        t0 += d
+    g_val = np.array(sol["g"]).ravel()
+    stats = {"status": st["return_status"], "success": bool(st["success"]),
+             "iterations": int(st["iter_count"]), "build_time_s": t_build,
+             "solve_time_s": t_solve, "n_intervals": n, "n_variables": int(z.numel()),
+             "max_defect_scaled": float(np.max(np.abs(g_val[:act.N_XA * n]))),
+             "objective": float(sol["f"])}
+    return Solution(problem, np.array(t_nodes), x_sol, w_sol[:, 0], w_sol[:, 1:], bounds, stats)
+
+
+# ------------------------------------------------------------------------------- flown runs
+
+
+@dataclass(frozen=True)
+class Flown:
+    """A flown run from a start time on: times from the start (s), augmented states and
+    commands at the plant rate, and where its log is."""
+
+    t_s: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    log: str
+
+
+def read_flown(log_path: str | Path, start_s: float = REPLAY_START_S) -> Flown:
+    """The run in ``log_path`` from ``start_s`` on (the log is the record)."""
+    from harness.log import read_run
+
+    run = read_run(log_path)
+    t = run.plant["t_s"]
+    keep = t >= start_s - 1e-9
+    xa = np.column_stack([run.plant["x"], run.plant["surfaces"][:, list(act.SURFACES)]])
+    return Flown(t[keep] - start_s, xa[keep], run.plant["u_cmd"][keep], str(log_path))
+
+
+def fly(maneuver: str, controller: str, out: Path, vt_fps: float, alt_ft: float,
+        target_deg: float | None = None, duration_s: float | None = None,
+        options: dict | None = None, plant_rate_hz: float = 100.0,
+        control_period_s: float = 0.02) -> Path:
+    """One JSBSim run through the bridge (full sensors, as ``viper run``); its log's path."""
+    from harness.bridge import RunConfig, run
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    res = run(RunConfig(maneuver=maneuver, controller=controller, plant="jsbsim",
+                        vt_fps=vt_fps, alt_ft=alt_ft, target_deg=target_deg,
+                        duration_s=duration_s, controller_options=dict(options or {}),
+                        plant_rate_hz=plant_rate_hz, control_period_s=control_period_s,
+                        out=out))
+    if res.status != "ok":
+        raise RuntimeError(f"{controller} on {maneuver} aborted: {res.reason} (log {out})")
+    return res.log_path
+
+
+def trim_state(vt_fps: float, alt_ft: float) -> np.ndarray:
+    """JSBSim's trim at (vt, h) as the augmented start (surfaces at their trim commands): the
+    replay holds that trim until it starts, so JSBSim is there when it does."""
+    from aircraft.jsbsim_plant import JSBSimPlant
+
+    trim = JSBSimPlant(0.01).trim(vt_fps, alt_ft)
+    return np.r_[trim.x, trim.u[list(act.SURFACES)]]
+
+
+def replay(sol: Solution, maneuver: str, out: Path, vt_fps: float, alt_ft: float,
+           target_deg: float | None = None) -> Path:
+    """Fly the optimum's command open loop on JSBSim through the bridge (1 kHz), from
+    ``REPLAY_START_S`` to the optimum's end; its log's path. The command series (sampled at
+    the control period) rides in the controller options, so the log holds what was flown."""
+    dt = 1.0 / REPLAY_RATE_HZ
+    n = math.ceil(sol.final_time_s / dt - 1e-9)
+    t = np.arange(n + 1) * dt
+    opts = {"start_s": REPLAY_START_S, "t_s": t.tolist(), "u": sol.commands(t[:-1]).tolist()}
+    return fly(maneuver, "replay", out, vt_fps, alt_ft, target_deg,
+               duration_s=REPLAY_START_S + n * dt, options=opts, plant_rate_hz=REPLAY_RATE_HZ,
+               control_period_s=dt)
+
+
+def alpha_error(sol: Solution, log_path: Path) -> dict[str, float]:
+    """Largest |alpha model - alpha JSBSim| (deg) of the replay: over its first second and
+    over the whole optimum (the model re-integrated finely, at the log's plant times)."""
+    fl = read_flown(log_path)
+    ts, xs = sol.simulate()
+    keep = fl.t_s <= sol.final_time_s + 1e-9
+    err = np.abs(np.interp(fl.t_s[keep], ts, xs[:, S.ALPHA]) - fl.x[keep, S.ALPHA]) / DEG
+    first = fl.t_s[keep] <= 1.0 + 1e-9
+    return {"max_alpha_error_first_s_deg": float(err[first].max()),
+            "max_alpha_error_deg": float(err.max()),
+            "at_s": float(fl.t_s[keep][int(np.argmax(err))])}
+
+
+# ------------------------------------------------------------------------------- the pull-up
+
+#: The pull-up problems: the metric each one minimises.
+PULLUP_KINDS = ("settle", "rise", "band")
+#: Intervals per phase (settle: capture, hold; rise: to 10 %, 10-90 %, recover, hold; band:
+#: reach, recover, hold). ``--coarse`` divides them.
+PULLUP_N = {"settle": (40, 20), "rise": (12, 24), "band": (36,)}
+#: The problems' band is this share of the metric's: alpha between nodes may bulge past a
+#: node's bound by ~h^2 (0.007 deg at the hold's 50 ms), which the metric would count.
+BAND_MARGIN = 0.98
+
+
+@dataclass(frozen=True)
+class PullupSpec:
+    """A pull-up from the augmented trim ``x0`` to ``target_rad`` (alpha) and the metric
+    levels it is judged by (:mod:`harness.metrics`: 10-90 % rise, 2 % band)."""
+
+    x0: np.ndarray
+    target_rad: float
+    hold_s: float = 1.0
+
+    @property
+    def alpha0(self) -> float:
+        return float(self.x0[S.ALPHA])
+
+    @property
+    def band_rad(self) -> float:
+        from harness.metrics import SETTLING_BAND
+
+        return SETTLING_BAND * abs(self.target_rad - self.alpha0)
+
+    def level(self, fraction: float) -> float:
+        return self.alpha0 + fraction * (self.target_rad - self.alpha0)
+
+
+def pullup_problem(spec: PullupSpec, kind: str, n: tuple[int, ...] | None = None) -> Problem:
+    """The pull-up problem of one kind (module docstring); ``n``: intervals per phase."""
+    if kind not in PULLUP_KINDS:
+        raise ValueError(f"pull-up problem {kind!r}; allowed: {', '.join(PULLUP_KINDS)}")
+    if spec.target_rad <= spec.alpha0 + 1.0 * DEG:
+        raise ValueError(f"target alpha {spec.target_rad / DEG:.2f} deg is not above trim "
+                         f"({spec.alpha0 / DEG:.2f} deg) by 1 deg: only pull-ups are posed")
+    n = n or PULLUP_N[kind]
+    tgt, band = spec.target_rad, spec.band_rad
+    in_band = {S.ALPHA: (tgt - BAND_MARGIN * band, tgt + BAND_MARGIN * band)}
+    hold = Phase("hold", n[-1], duration_s=spec.hold_s, path=in_band,
+                 end={S.ALPHA: (tgt, tgt)}, steady=(S.ALPHA, S.Q, POS[0]))
+    if kind == "settle":
+        phases = (Phase("capture", n[0], timed=True, end=in_band), hold)
+    elif kind == "band":
+        edge = tgt - band
+        phases = (Phase("reach", n[0], timed=True, path={S.ALPHA: (-np.inf, edge)},
+                        end={S.ALPHA: (edge, edge)}),)
+    else:
+        a10, a90 = spec.level(0.1), spec.level(0.9)
+        vt0 = float(spec.x0[S.VT])
+        phases = (Phase("to10", n[0], path={S.ALPHA: (-np.inf, a10)},
+                        end={S.ALPHA: (a10, a10), S.VT: (VT_MIN_FPS, vt0)},
+                        max_s=RECOVER_MAX_S),
+                  Phase("rise", n[1], timed=True, path={S.ALPHA: (-np.inf, a90)},
+                        end={S.ALPHA: (a90, a90)}))
+    return Problem(f"pullup_{kind}", spec.x0, phases, symmetric=True)
+
+
+def _first(t: np.ndarray, ok: np.ndarray, default: float) -> float:
+    i = np.flatnonzero(ok)
+    return float(t[i[0]]) if i.size else default
+
+
+def pullup_guess(flown: Flown, spec: PullupSpec, kind: str) -> Guess:
+    """The flown pull-up (from its step on) cut at its own crossings of the problem's
+    levels: 10 %, 90 %, the band's edge (its first entry; the capture's end in a settle
+    problem, whose hold then starts as the run goes on)."""
+    t, a = flown.t_s, flown.x[:, S.ALPHA]
+    end = float(t[-1])
+    t_band = _first(t, a >= spec.target_rad - spec.band_rad, 0.5 * end)
+    t10 = _first(t, a >= spec.level(0.1), 0.2 * t_band)
+    t90 = _first(t, a >= spec.level(0.9), 0.8 * t_band)
+    hold = spec.hold_s
+    ends = {"settle": (t_band, t_band + hold), "band": (t_band,), "rise": (t10, t90)}[kind]
+    if ends[-1] > end:  # a short run: its crossings compressed onto it
+        ends = tuple(e * end / ends[-1] for e in ends)
+    return Guess(t, flown.x, flown.u[:, U.THROTTLE], ends)
+
+
+def pullup_metrics(sol: Solution, spec: PullupSpec) -> dict:
+    """The optimum's metrics by :func:`harness.metrics.step_metrics` (re-integrated at 1 ms,
+    the step at t = 0), plus ``time_to_band_s``: its first entry into the same 2 % band."""
+    from harness.metrics import SETTLING_BAND, step_metrics
+
+    ts, xs = sol.simulate()
+    # The hold ends in equilibrium on the target: continued there (a tail 9x the optimum's
+    # length), the metrics' final value is the target, as the problem's band is.
+    tail = ts[-1] + np.linspace(0.0, 9.0 * ts[-1], 200)[1:]
+    t = np.r_[-1e-3, ts, tail]
+    a = np.r_[spec.alpha0, xs[:, S.ALPHA], np.full(tail.size, spec.target_rad)]
+    m = step_metrics(t, a, np.where(t < 0, spec.alpha0, spec.target_rad))
+    st = m["steps"][0]
+    band = SETTLING_BAND * abs(st["y_final"] - spec.alpha0)
+    inside = np.flatnonzero(np.abs(xs[:, S.ALPHA] - st["y_final"]) <= band)
+    return {"rise_time_s": m["rise_time_s"], "settling_time_s": m["settling_time_s"],
+            "time_to_band_s": float(ts[inside[0]]) if inside.size else None,
+            "overshoot_pct": m["overshoot_pct"], "peak_deg": st["peak"] / DEG}
+
+
+# ------------------------------------------------------------------------------- the Herbst
+
+#: The herbst maneuver's own bounds (harness/maneuvers/herbst.toml's criteria).
+HERBST_BETA_MAX_RAD = 5.0 * DEG
+HERBST_FINAL_ALPHA_RAD = 2.0 * DEG
+#: Level flight at the end: pitch this close to the trim's (with alpha's 2 deg: gamma <= 5).
+HERBST_FINAL_PITCH_RAD = 3.0 * DEG
+HERBST_N = 60
+
+
+def herbst_problem(x0: np.ndarray, n: int = HERBST_N, beta_max_rad: float = HERBST_BETA_MAX_RAD,
+                   theta_max_rad: float = THETA_MAX_RAD) -> Problem:
+    """Least time to a heading reversed by 180 deg (turning right), |beta| within
+    ``beta_max_rad`` at every node, ending in wings-level flight: phi = p = r = 0, alpha within
+    the maneuver's 2 deg of trim and pitch within 3 deg of the trim's, so the flight path is
+    within 5 deg of level (without it the optimum ends in a vertical dive, where the heading
+    of a body pointing down flips for free: the Euler angles' singularity, not a reversal)."""
+    a0, th0 = float(x0[S.ALPHA]), float(x0[S.THETA])
+    end = {S.PSI: (x0[S.PSI] + np.pi, x0[S.PSI] + np.pi), S.PHI: (0.0, 0.0), S.P: (0.0, 0.0),
+           S.R: (0.0, 0.0), S.ALPHA: (a0 - HERBST_FINAL_ALPHA_RAD, a0 + HERBST_FINAL_ALPHA_RAD),
+           S.THETA: (th0 - HERBST_FINAL_PITCH_RAD, th0 + HERBST_FINAL_PITCH_RAD)}
+    path = {S.BETA: (-beta_max_rad, beta_max_rad), S.THETA: (-theta_max_rad, theta_max_rad)}
+    phase = Phase("reversal", n, timed=True, path=path, end=end, max_s=60.0)
+    return Problem("herbst", x0, (phase,), n_sub=2)
+
+
+def herbst_guess(flown: Flown) -> Guess:
+    """The flown Herbst up to where its heading change is largest."""
+    i = int(np.argmax(np.abs(flown.x[:, S.PSI] - flown.x[0, S.PSI])))
+    return Guess(flown.t_s, flown.x, flown.u[:, U.THROTTLE], (float(flown.t_s[i]),))
+
+
+# ------------------------------------------------------------------------------- checks
+
+
+def constraint_check(sol: Solution) -> dict[str, float]:
+    """How far the optimum is from violating the plant's actuators and the dynamics, in code
+    units: the largest surface rate beyond its limit (rad/s), command beyond a stop (rad),
+    position beyond a stop (rad), defect of the shooting (scaled), and the share of the
+    timed phases' intervals whose surfaces ride a rate limit or a stop (bang-bang)."""
+    ts = sol.t_s
+    pos = sol.x[:, list(POS)]
+    cmd0 = act.command_for_rate(pos[:-1], sol.rate)
+    cmd1 = act.command_for_rate(pos[1:], sol.rate)
+    F = step_function(sol.problem.n_sub)
+    defects = [(np.array(F(sol.x[k], np.r_[sol.throttle[k], sol.rate[k]], ts[k + 1] - ts[k]))
+                .ravel() - sol.x[k + 1]) / X_SCALE for k in range(len(sol.rate))]
+    timed = np.zeros(len(sol.rate), bool)
+    k0 = 0
+    for p in sol.problem.phases:
+        timed[k0:k0 + p.n] = p.timed
+        k0 += p.n
+    active = (np.abs(sol.rate) >= 0.99 * act.RATE_RAD_S) | (
+        np.maximum(np.abs(cmd0), np.abs(cmd1)) >= act.STOP_RAD - 1e-6)
+    lead = list(act.SURFACES).index(U.ELEVATOR)
+    return {
+        "rate_excess_rad_s": float(np.max(np.abs(sol.rate) - act.RATE_RAD_S)),
+        "command_excess_rad": float(np.max(np.maximum(np.abs(cmd0), np.abs(cmd1))
+                                           - act.STOP_RAD)),
+        "position_excess_rad": float(np.max(np.abs(pos) - act.STOP_RAD)),
+        "max_defect_scaled": float(np.max(np.abs(defects))),
+        "elevator_on_limit_share": float(np.mean(active[timed, lead])) if timed.any() else 0.0,
+    }
+
+
+#: Step of the independent check of the dynamics (s): RK4 at 0.5 ms, 40x finer than the
+#: transcription's finest interval.
+CHECK_STEP_S = 5e-4
+
+
+def dynamics_residual(sol: Solution, dt_s: float = CHECK_STEP_S) -> dict[str, float]:
+    """Largest state error (scaled as the defects) of the optimum's nodes against an
+    independent integration: every interval re-integrated from its node with its commands by
+    fixed-step RK4 at ``dt_s`` (all intervals at once, each in the same number of steps), so it
+    measures the transcription's own RK4 error. (A variable-step CVODES check failed on the
+    Herbst: its error test gives up where the engine's spool model switches to the
+    afterburner's lag.) The airframe's states, and the engine's Pa apart: the model's Pa jumps
+    from the spool to the afterburner's 0.05 s lag at 50 %, which a fixed step does not
+    resolve over the interval that crosses it (about a tenth of a second of thrust)."""
+    n = len(sol.rate)
+    h = np.diff(sol.t_s)
+    m = max(1, math.ceil(float(h.max()) / dt_s - 1e-9))
+    step = step_function(1).map(n)
+    w = np.column_stack([sol.throttle, sol.rate]).T
+    x = sol.x[:-1].T
+    for _ in range(m):
+        x = np.array(step(x, w, h / m))
+    err = np.abs(x.T - sol.x[1:]) / X_SCALE
+    air = [j for j in range(act.N_XA) if j != S.PA]
+    return {"airframe_scaled": float(err[:, air].max()),
+            "pa_pct": float(np.abs(x.T[:, S.PA] - sol.x[1:, S.PA]).max()),
+            "check_step_s": float(h.max() / m)}
+
+
+# ------------------------------------------------------------------------------- the bounds
+
+#: The LQR flies the guess with this reference filter (rad/s; its default 3 rises in 1.5 s):
+#: a run closer to the optimum's pace converges in fewer iterations.
+GUESS_REF_FILTER = 10.0
+#: Seconds of the guess run after the step (pullup.toml returns to trim at 6 s).
+GUESS_AFTER_STEP_S = 5.0
+
+
+def _tag(target_deg: float | None, vt_fps: float, alt_ft: float) -> str:
+    head = "" if target_deg is None else f"{target_deg:g}deg-"
+    return f"{head}{vt_fps:g}fps-{alt_ft:g}ft"
+
+
+def _history(sol: Solution) -> dict[str, list[float]]:
+    """Node histories with units in the keys: states, surfaces, their rates and commands
+    (command at each interval's start; the last node repeats the last interval's)."""
+    rate = np.vstack([sol.rate, sol.rate[-1]])
+    cmd = act.command_for_rate(sol.x[:, list(POS)], rate)
+    out: dict[str, list[float]] = {"t_s": sol.t_s.tolist()}
+    units = {"vt": ("fps", 1.0), "h": ("ft", 1.0), "pa": ("pct", 1.0)}
+    for i, name in enumerate(STATE_NAMES):
+        unit, scale = units.get(name, ("dps" if name in ("p", "q", "r") else "deg", 1 / DEG))
+        out[f"{name}_{unit}"] = (sol.x[:, i] * scale).tolist()
+    for j, i in enumerate(act.SURFACES):
+        name = INPUT_NAMES[i]
+        out[f"{name}_deg"] = (sol.x[:, POS[j]] / DEG).tolist()
+        out[f"{name}_rate_dps"] = (rate[:, j] / DEG).tolist()
+        out[f"{name}_cmd_deg"] = (cmd[:, j] / DEG).tolist()
+    out["throttle"] = np.r_[sol.throttle, sol.throttle[-1]].tolist()
+    return out
+
+
+def _solver_record(sol: Solution) -> dict:
+    return {"objective_s": sol.objective_s, "phases_s": {k: list(v) for k, v in
+                                                          sol.phase_bounds_s.items()},
+            "solver": sol.stats, "constraints": constraint_check(sol)}
+
+
+def _note(log, text: str) -> None:
+    if log is not None:
+        log(text)
+
+
+def coarse_intervals(k: int) -> dict[str, tuple[int, ...]]:
+    """:data:`PULLUP_N` with every phase's intervals divided by ``k`` (at least 4)."""
+    return {kind: tuple(max(4, n // k) for n in ns) for kind, ns in PULLUP_N.items()}
+
+
+def pullup_bound(target_deg: float, vt_fps: float, alt_ft: float, out_dir: Path,
+                 intervals: dict[str, tuple[int, ...]] | None = None, hold_s: float = 1.0,
+                 verbose: bool = False, log=print) -> tuple[dict, dict]:
+    """The pull-up's bounds at one condition (module docstring): fly the LQR guess, solve
+    settling (from the guess), rise and time to band (from the settling optimum), replay the
+    settling optimum on JSBSim. Writes ``bound-pullup-<tag>.json`` and the logs into
+    ``out_dir``; returns the result (as written) and the solutions by kind. ``intervals``:
+    per problem kind, the intervals per phase (default :data:`PULLUP_N`)."""
+    out_dir = Path(out_dir)
+    tag = _tag(target_deg, vt_fps, alt_ft)
+    x0 = trim_state(vt_fps, alt_ft)
+    spec = PullupSpec(x0, target_deg * DEG, hold_s)
+    intervals = {**PULLUP_N, **(intervals or {})}
+    _note(log, f"pullup {target_deg:g} deg at {vt_fps:g} ft/s, {alt_ft:g} ft: flying the LQR "
+               "guess")
+    guess_log = fly("pullup", "lqr", out_dir / f"guess-pullup-{tag}.mcap", vt_fps, alt_ft,
+                    target_deg, duration_s=REPLAY_START_S + GUESS_AFTER_STEP_S,
+                    options={"ref_filter_rad_s": GUESS_REF_FILTER})
+    sols: dict[str, Solution] = {}
+    for kind in PULLUP_KINDS:
+        n = intervals[kind]
+        start = read_flown(guess_log) if kind == "settle" else sols["settle"].as_flown()
+        _note(log, f"  solving {kind} ({sum(n)} intervals) ...")
+        sols[kind] = sol = solve(pullup_problem(spec, kind, n), pullup_guess(start, spec, kind),
+                                 verbose=verbose)
+        _note(log, f"    {sol.stats['status']}: {sol.objective_s:.4f} s after "
+                   f"{sol.stats['iterations']} iterations, {sol.stats['solve_time_s']:.1f} s")
+    best = sols["settle"]
+    _note(log, "  replaying the settling optimum on JSBSim ...")
+    replay_log = replay(best, "pullup", out_dir / f"replay-pullup-{tag}.mcap", vt_fps, alt_ft,
+                        target_deg)
+    err = alpha_error(best, replay_log)
+    from harness.log import read_run
+    from harness.metrics import run_metrics
+
+    flown = run_metrics(read_run(replay_log))["alpha"]
+    result = {
+        "maneuver": "pullup",
+        "conditions": {"vt_fps": vt_fps, "alt_ft": alt_ft, "target_deg": target_deg,
+                       "alpha_trim_deg": spec.alpha0 / DEG, "band_deg": spec.band_rad / DEG,
+                       "hold_s": spec.hold_s},
+        "rise_time_s": sols["rise"].objective_s,
+        "settling_time_s": best.objective_s,
+        "time_to_band_s": sols["band"].objective_s,
+        "final_time_s": best.final_time_s,
+        "converged": all(s.stats["success"] for s in sols.values()),
+        "optimum": pullup_metrics(best, spec),
+        "max_alpha_error_first_s_deg": err["max_alpha_error_first_s_deg"],
+        "max_alpha_error_deg": err["max_alpha_error_deg"],
+        "replay": {"log": str(replay_log), "plant_rate_hz": REPLAY_RATE_HZ,
+                   "start_s": REPLAY_START_S, **err,
+                   "jsbsim_metrics": {k: flown[k] for k in ("rise_time_s", "settling_time_s",
+                                                            "overshoot_pct")}},
+        "problems": {k: _solver_record(s) for k, s in sols.items()},
+        "dynamics_residual": dynamics_residual(best),
+        "guess_log": str(guess_log),
+        "model": _model_record(),
+        "history": _history(best),
+    }
+    path = out_dir / f"bound-pullup-{tag}.json"
+    path.write_text(json.dumps(result, indent=1))
+    result["json"] = str(path)
+    return result, sols
+
+
+def herbst_bound(vt_fps: float, alt_ft: float, out_dir: Path, n: int = HERBST_N,
+                 beta_max_deg: float = HERBST_BETA_MAX_RAD / DEG, verbose: bool = False,
+                 log=print) -> tuple[dict, Solution]:
+    """The Herbst reversal's bound at one condition: fly the LQR Herbst as the guess, solve,
+    replay on JSBSim; ``bound-herbst-<tag>.json`` in ``out_dir``."""
+    out_dir = Path(out_dir)
+    tag = _tag(None, vt_fps, alt_ft)
+    x0 = trim_state(vt_fps, alt_ft)
+    _note(log, f"herbst at {vt_fps:g} ft/s, {alt_ft:g} ft: flying the LQR guess")
+    guess_log = fly("herbst", "lqr", out_dir / f"guess-herbst-{tag}.mcap", vt_fps, alt_ft)
+    _note(log, f"  solving the reversal ({n} intervals, |beta| <= {beta_max_deg:g} deg) ...")
+    sol = solve(herbst_problem(x0, n, beta_max_deg * DEG), herbst_guess(read_flown(guess_log)),
+                verbose=verbose)
+    _note(log, f"    {sol.stats['status']}: {sol.objective_s:.3f} s after "
+               f"{sol.stats['iterations']} iterations, {sol.stats['solve_time_s']:.1f} s")
+    _note(log, "  replaying it on JSBSim ...")
+    replay_log = replay(sol, "herbst", out_dir / f"replay-herbst-{tag}.mcap", vt_fps, alt_ft)
+    err = alpha_error(sol, replay_log)
+    x = sol.x
+    result = {
+        "maneuver": "herbst",
+        "conditions": {"vt_fps": vt_fps, "alt_ft": alt_ft, "beta_max_deg": beta_max_deg,
+                       "heading_change_deg": 180.0, "alpha_trim_deg": x0[S.ALPHA] / DEG},
+        "reversal_time_s": sol.objective_s,
+        "final_time_s": sol.final_time_s,
+        "converged": sol.stats["success"],
+        "max_alpha_deg": float(x[:, S.ALPHA].max() / DEG),
+        "max_abs_beta_deg": float(np.abs(x[:, S.BETA]).max() / DEG),
+        "pitch_range_deg": [float(x[:, S.THETA].min() / DEG), float(x[:, S.THETA].max() / DEG)],
+        "min_vt_fps": float(x[:, S.VT].min()),
+        "altitude_change_ft": float(x[-1, S.H] - x[0, S.H]),
+        "max_alpha_error_first_s_deg": err["max_alpha_error_first_s_deg"],
+        "max_alpha_error_deg": err["max_alpha_error_deg"],
+        "replay": {"log": str(replay_log), "plant_rate_hz": REPLAY_RATE_HZ,
+                   "start_s": REPLAY_START_S, **err},
+        "problems": {"reversal": _solver_record(sol)},
+        "dynamics_residual": dynamics_residual(sol),
+        "guess_log": str(guess_log),
+        "model": _model_record(),
+        "history": _history(sol),
+    }
+    path = out_dir / f"bound-herbst-{tag}.json"
+    path.write_text(json.dumps(result, indent=1))
+    result["json"] = str(path)
+    return result, sol
+
+
+def _model_record() -> dict:
+    return {"aero": f"JSBSim tables, corners rounded over {TABLE_CORNER} of a cell",
+            "actuators": "aircraft.actuators: lag 20.2 rad/s, rate and position limits; "
+                         "command cmd = pos + v / lag over each interval",
+            "throttle": "full (military until the model's afterburner lights)",
+            "integrator": "RK4 per interval, surfaces exact"}
+
+
+# ------------------------------------------------------------------------------- plot
+
+
+def _step_time(run) -> float:
+    """When a logged run's alpha reference first moves (its maneuver's step), s."""
+    from harness.metrics import find_steps
+
+    ref = run.control["ref"].get("alpha")
+    steps = find_steps(run.control["t_s"], np.asarray(ref, float)) if ref is not None else []
+    return float(run.control["t_s"][steps[0][0]]) if steps else REPLAY_START_S
+
+
+def plot_bound(result: dict, compare: list[Path], path: Path) -> Path:
+    """The optimum (model, at its nodes), its JSBSim replay and each compared run (aligned at
+    its own step), in degrees, as a PNG."""
+    from harness.log import read_run
+    from harness.plots import pyplot, save_figure
+
+    plt = pyplot()
+    hist = result["history"]
+    herbst = result["maneuver"] == "herbst"
+    rows = (("alpha_deg", "alpha (deg)"), ("beta_deg", "beta (deg)"), ("phi_deg", "phi (deg)"),
+            ("psi_deg", "psi (deg)"), ("elevator_deg", "elevator (deg)"),
+            ("aileron_deg", "aileron (deg)"), ("rudder_deg", "rudder (deg)")) if herbst else (
+        ("alpha_deg", "alpha (deg)"), ("q_dps", "q (deg/s)"), ("elevator_deg", "elevator (deg)"),
+        ("vt_fps", "Vt (ft/s)"))
+    fig, axes = plt.subplots(len(rows), 1, figsize=(8, 1.9 * len(rows)), sharex=True)
+    t_end = result["final_time_s"]
+    runs = [("JSBSim replay", Path(result["replay"]["log"]), REPLAY_START_S, "C1")]
+    runs += [(Path(p).stem, Path(p), None, f"C{i + 2}") for i, p in enumerate(compare)]
+    for ax, (key, label) in zip(axes, rows, strict=True):
+        ax.plot(hist["t_s"], hist[key], "k-", lw=1.6, label="optimum (model)")
+        if key.endswith("cmd_deg") or key == "elevator_deg":
+            ax.step(hist["t_s"], hist["elevator_cmd_deg"], "k:", lw=0.8, where="post",
+                    label="optimum command")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    for name, log, t0, color in runs:
+        run = read_run(log)
+        t0 = _step_time(run) if t0 is None else t0
+        t = run.plant["t_s"] - t0
+        keep = (t >= -0.2) & (t <= t_end + 1.5)
+        for ax, (key, _) in zip(axes, rows, strict=True):
+            stem = key.rsplit("_", 1)[0]
+            if stem in STATE_NAMES:
+                y = run.plant["x"][:, STATE_NAMES.index(stem)]
+            else:
+                y = run.plant["surfaces"][:, INPUT_NAMES.index(stem)]
+            y = y if key.endswith(("_fps", "_ft", "_pct")) else y / DEG
+            ax.plot(t[keep], y[keep], color=color, lw=1.0, label=name)
+    if not herbst:
+        c = result["conditions"]
+        for edge in (c["target_deg"] - c["band_deg"], c["target_deg"] + c["band_deg"]):
+            axes[0].axhline(edge, color="0.6", lw=0.6, ls="--")
+    axes[0].legend(fontsize=7, loc="lower right")
+    axes[-1].set_xlabel("time from the step (s)")
+    c = result["conditions"]
+    what = ("Herbst reversal" if herbst else f"pull-up to {c['target_deg']:g} deg")
+    head = (f"{what} at {c['vt_fps']:g} ft/s, {c['alt_ft']:g} ft: least time "
+            + (f"{result['reversal_time_s']:.2f} s" if herbst else
+               f"tr {result['rise_time_s']:.2f} s, ts {result['settling_time_s']:.2f} s"))
+    return save_figure(fig, path, head)
+
+
+# ------------------------------------------------------------------------------- table
+
+#: The README's conditions: (vt ft/s, alt ft) and the pull-up targets (deg).
+TABLE_CONDITIONS = ((500.0, 15000.0), (700.0, 25000.0))
+TABLE_TARGETS = (30.0, 40.0, 45.0)
+#: The dissertation's Table 7.1 (its own models and maneuvers): tr s, ts s, overshoot %.
+DISSERTATION_7_1 = {"LMPC": (1.2, 2.2, 3.3), "NMPC": (1.0, 2.5, 8.0), "SMPC": (0.1, 0.2, 0.0),
+                    "STSMC": (1.7, 2.5, 0.0)}
+#: Controllers flown beside each bound (``viper run pullup --controller C``).
+TABLE_CONTROLLERS = ("lqr", "lmpc", "nmpc")
+
+
+def _f(v: float | None, fmt: str = ".2f") -> str:
+    return "-" if v is None else format(v, fmt)
+
+
+def _controller_cell(controller: str, target_deg: float, vt_fps: float, alt_ft: float,
+                     out_dir: Path, bound: dict) -> str:
+    """Fly ``viper run pullup --target-deg X --controller C`` at the condition: "tr / ts (tr
+    ratio to the bound)" from its log, or why it has none."""
+    from harness.log import read_run
+    from harness.metrics import run_metrics
+    from harness.report import ratios_to_bound
+
+    try:
+        log = fly("pullup", controller, out_dir / f"pullup-{controller}-"
+                  f"{_tag(target_deg, vt_fps, alt_ft)}.mcap", vt_fps, alt_ft, target_deg)
+    except (RuntimeError, ValueError) as e:  # aborted, or refused at this condition
+        return f"- ({str(e).split(':')[0]})"
+    m = run_metrics(read_run(log))
+    a = m["alpha"]
+    ratio = ratios_to_bound(m, bound).get("alpha", {}).get("rise_time_s", {}).get("ratio")
+    return f"{_f(a['rise_time_s'])} / {_f(a['settling_time_s'])} ({_f(ratio, '.1f')}x)"
+
+
+def bound_table(out_dir: Path, intervals: dict | None = None, log=print,
+                controllers: tuple[str, ...] = TABLE_CONTROLLERS) -> str:
+    """The README's table: the pull-up bounds at each condition and target beside our
+    controllers flown there (tr / ts and tr as a ratio to the bound), the Herbst bound, the
+    dissertation's Table 7.1. Every number from a solve or a flight of this call; returns the
+    markdown."""
+    ctl = " | ".join(f"{c.upper()} tr / ts (s)" for c in controllers)
+    lines = [f"| condition | target (deg) | bound tr 10-90 % (s) | bound ts 2 % (s) | bound "
+             f"to band (s) | {ctl} | replay alpha error 1st s / all (deg) |",
+             "|---" * (6 + len(controllers)) + "|"]
+    notes = []
+    for vt, alt in TABLE_CONDITIONS:
+        for target in TABLE_TARGETS:
+            res, _ = pullup_bound(target, vt, alt, out_dir, intervals, log=log)
+            cells = [_controller_cell(c, target, vt, alt, out_dir, res) for c in controllers]
+            lines.append(f"| {vt:g} ft/s, {alt:g} ft | {target:g} | {res['rise_time_s']:.2f} | "
+                         f"{res['settling_time_s']:.2f} | {res['time_to_band_s']:.2f} | "
+                         + " | ".join(cells)
+                         + f" | {res['max_alpha_error_first_s_deg']:.2f} / "
+                         f"{res['max_alpha_error_deg']:.2f} |")
+            failed = [k for k, p in res["problems"].items() if not p["solver"]["success"]]
+            if failed:
+                notes.append(f"- {target:g} deg at {vt:g} ft/s: IPOPT did not converge on "
+                             f"{', '.join(failed)} (the number is its last iterate's)")
+    lines += ["", "| dissertation Table 7.1 (its own models) | tr (s) | ts (s) | overshoot (%) |",
+              "|---|---|---|---|"]
+    lines += [f"| {name} | {tr:.1f} | {ts:.1f} | {os_:.1f} |"
+              for name, (tr, ts, os_) in DISSERTATION_7_1.items()]
+    vt, alt = TABLE_CONDITIONS[0]
+    h, _ = herbst_bound(vt, alt, out_dir, log=log)
+    lines += ["", f"| Herbst reversal (180 deg, abs(beta) <= {h['conditions']['beta_max_deg']:g} "
+              "deg, back to wings level) | least time (s) | max alpha (deg) | pitch range "
+              "(deg) | replay alpha error 1st s / all (deg) |", "|---|---|---|---|---|",
+              f"| {vt:g} ft/s, {alt:g} ft{'' if h['converged'] else ' (not converged)'} | "
+              f"{h['reversal_time_s']:.2f} | {h['max_alpha_deg']:.1f} | "
+              f"{h['pitch_range_deg'][0]:.0f} .. {h['pitch_range_deg'][1]:.0f} | "
+              f"{h['max_alpha_error_first_s_deg']:.2f} / {h['max_alpha_error_deg']:.2f} |"]
+    if notes:
+        lines += ["", *notes]
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------- command
+
+
+def add_subcommand(sub: argparse._SubParsersAction) -> None:
+    """``viper bound``: append to harness.cli's subcommands."""
+    p = sub.add_parser("bound", help="the physical limit: least-time pull-up / Herbst under "
+                       "the plant's actuator limits, flown open loop on JSBSim")
+    p.add_argument("maneuver", choices=("pullup", "herbst", "table"),
+                   help="pullup (alpha step), herbst (heading reversal), or table: the README's "
+                   "table (every condition and target, the LQR and LMPC flown there, the "
+                   "Herbst) written to OUT/table.md")
+    p.add_argument("--target-deg", type=float, default=None,
+                   help="pull-up alpha target, deg (default: pullup.toml's, 30)")
+    p.add_argument("--vt", type=float, default=500.0, help="trim airspeed, ft/s")
+    p.add_argument("--alt", type=float, default=15000.0, help="trim altitude, ft")
+    p.add_argument("--out", type=Path, default=Path("logs/bound"),
+                   help="folder for the JSON, plot and logs (default logs/bound)")
+    p.add_argument("--compare", type=Path, nargs="+", default=[], metavar="LOG",
+                   help="runs (MCAP logs) to overlay on the plot")
+    p.add_argument("--coarse", type=int, default=1, metavar="K",
+                   help="divide every phase's intervals by K (quick looks)")
+    p.add_argument("--quiet", action="store_true", help="no IPOPT progress")
+    p.set_defaults(func=cmd_bound)
+
+
+def _check_args(a: argparse.Namespace) -> None:
+    if not (150.0 <= a.vt <= 1500.0):
+        raise ValueError(f"--vt {a.vt:g} ft/s; allowed: 150 .. 1500 ft/s")
+    if not (500.0 <= a.alt <= 50000.0):
+        raise ValueError(f"--alt {a.alt:g} ft; allowed: 500 .. 50000 ft")
+    if a.coarse < 1:
+        raise ValueError(f"--coarse {a.coarse}; allowed: an integer >= 1")
+    if a.target_deg is not None and (a.maneuver != "pullup" or not 0.0 < a.target_deg <= 45.0):
+        raise ValueError(f"--target-deg {a.target_deg:g}; allowed: 0 .. 45 deg (the tables' "
+                         "end), with the pullup maneuver")
+    for p in a.compare:
+        if not p.exists():
+            raise ValueError(f"--compare log {str(p)!r} does not exist")
+
+
+def cmd_bound(a: argparse.Namespace) -> int:
+    _check_args(a)
+    a.out.mkdir(parents=True, exist_ok=True)
+    if a.maneuver == "table":
+        text = bound_table(a.out, coarse_intervals(a.coarse))
+        (a.out / "table.md").write_text(text + "\n")
+        print(text)
+        print(f"table: {a.out / 'table.md'}")
+        return 0
+    if a.maneuver == "pullup":
+        from harness import maneuvers
+
+        ref = maneuvers.load("pullup").references["alpha"]
+        target = a.target_deg if a.target_deg is not None else max(
+            v for v in ref.values if v is not None) / DEG
+        res, _ = pullup_bound(target, a.vt, a.alt, a.out, coarse_intervals(a.coarse),
+                              verbose=not a.quiet)
+        print(f"pull-up to {target:g} deg at {a.vt:g} ft/s, {a.alt:g} ft (trim alpha "
+              f"{res['conditions']['alpha_trim_deg']:.2f} deg), least times: rise 10-90 % "
+              f"{res['rise_time_s']:.3f} s, settling 2 % {res['settling_time_s']:.3f} s, to "
+              f"the band {res['time_to_band_s']:.3f} s"
+              + ("" if res["converged"] else "  (a problem did not converge: see the JSON)"))
+        o = res["optimum"]
+        print(f"  the least-settling optimum: rise {_f(o['rise_time_s'], '.3f')} s, overshoot "
+              f"{_f(o['overshoot_pct'], '.1f')} %, ends at {res['final_time_s']:.2f} s")
+    else:
+        res, _ = herbst_bound(a.vt, a.alt, a.out, verbose=not a.quiet)
+        print(f"Herbst reversal at {a.vt:g} ft/s, {a.alt:g} ft: least time "
+              f"{res['reversal_time_s']:.3f} s (alpha up to {res['max_alpha_deg']:.1f} deg, "
+              f"pitch {res['pitch_range_deg'][0]:.0f} .. {res['pitch_range_deg'][1]:.0f} deg)"
+              + ("" if res["converged"] else "  (not converged: see the JSON)"))
+    print(f"  replayed on JSBSim: max alpha error {res['max_alpha_error_first_s_deg']:.3f} deg "
+          f"over the first second, {res['max_alpha_error_deg']:.3f} deg over "
+          f"{res['final_time_s']:.2f} s ({res['replay']['log']})")
+    png = plot_bound(res, a.compare, Path(res["json"]).with_suffix(".png"))
+    print(f"  json: {res['json']}\n  plot: {png}")
+    return 0
