@@ -307,6 +307,22 @@ def _resample(guess: Guess, problem: Problem) -> tuple[np.ndarray, np.ndarray, n
     return tn, x, np.column_stack([guess.throttle[k], rate])
 
 
+def _engine_as_modelled(guess: Guess, throttle: float) -> Guess:
+    """The guess with the engine's power (Pa) the model's at the problem's fixed throttle: a
+    flown run's throttle moves (the LQR holds the airspeed), and its Pa would start the
+    shooting defects ~90 % of Pa away from feasible. Pa's derivative depends on Pa, the
+    throttle and the altitude only: integrated along the guess (explicit Euler at its own
+    steps, ms)."""
+    f = model().f
+    x = guess.x.copy()
+    for k in range(len(guess.t_s) - 1):
+        u = np.r_[throttle, x[k, N_X:]]
+        pa_dot = float(f(x[k, :N_X], u)[S.PA])
+        x[k + 1, S.PA] = np.clip(x[k, S.PA] + (guess.t_s[k + 1] - guess.t_s[k]) * pa_dot,
+                                 0.0, 100.0)
+    return Guess(guess.t_s, x, np.full(len(guess.t_s), throttle), guess.phase_ends_s)
+
+
 def solve(problem: Problem, guess: Guess, verbose: bool = False, max_iter: int = 500,
           tol: float = 1e-8) -> Solution:
     """Transcribe ``problem`` (module docstring), start IPOPT from ``guess`` and return the
@@ -377,6 +393,7 @@ def solve(problem: Problem, guess: Guess, verbose: bool = False, max_iter: int =
             w_lo[list(act.SURFACES).index(j) + 1] = w_hi[list(act.SURFACES).index(j) + 1] = 0.0
     lbz = np.r_[[0.02 * p.n for p in free], (lo / X_SCALE).ravel(), np.tile(w_lo, n)]
     ubz = np.r_[[p.max_s for p in free], (hi / X_SCALE).ravel(), np.tile(w_hi, n)]
+    guess = _engine_as_modelled(guess, problem.throttle)
     _, xg, wg = _resample(guess, problem)
     t_guess, start = [], guess.t_s[0]
     for p, end in zip(phases, guess.phase_ends_s, strict=True):
@@ -602,33 +619,67 @@ def pullup_metrics(sol: Solution, spec: PullupSpec) -> dict:
 
 # ------------------------------------------------------------------------------- the Herbst
 
-#: The herbst maneuver's own bounds (harness/maneuvers/herbst.toml's criteria).
-HERBST_BETA_MAX_RAD = 5.0 * DEG
-HERBST_FINAL_ALPHA_RAD = 2.0 * DEG
-#: Level flight at the end: pitch this close to the trim's (with alpha's 2 deg: gamma <= 5).
-HERBST_FINAL_PITCH_RAD = 3.0 * DEG
+#: The end of the reversal, beside the maneuver's criteria (harness/maneuvers/herbst.toml:
+#: heading >= 180 deg, |beta| <= 3 deg throughout, |phi| <= 10 deg and alpha within 2 deg of
+#: the trim at the end): wings level means the roll and yaw rates at rest too (within
+#: HERBST_FINAL_RATE_RAD_S), and the pitch within HERBST_FINAL_PITCH_RAD of level (the LQR's
+#: own reversal ends in a 22 deg dive; steeper, the heading of a near-vertical body turns for
+#: free: the Euler angles' singularity, not a reversal).
+HERBST_FINAL_RATE_RAD_S = 5.0 * DEG
+HERBST_FINAL_PITCH_RAD = 30.0 * DEG
+#: Pitch bound throughout (default): the herbst maneuver is a turn, not a split-S. Left at
+#: the Euler limit (85 deg), the least time is a dive through the vertical (measured: 8.95 s,
+#: theta -83 deg), a different maneuver than any controller flies on herbst.toml.
+HERBST_PITCH_MAX_RAD = 30.0 * DEG
 HERBST_N = 60
 
 
-def herbst_problem(x0: np.ndarray, n: int = HERBST_N, beta_max_rad: float = HERBST_BETA_MAX_RAD,
-                   theta_max_rad: float = THETA_MAX_RAD) -> Problem:
-    """Least time to a heading reversed by 180 deg (turning right), |beta| within
-    ``beta_max_rad`` at every node, ending in wings-level flight: phi = p = r = 0, alpha within
-    the maneuver's 2 deg of trim and pitch within 3 deg of the trim's, so the flight path is
-    within 5 deg of level (without it the optimum ends in a vertical dive, where the heading
-    of a body pointing down flips for free: the Euler angles' singularity, not a reversal)."""
-    a0, th0 = float(x0[S.ALPHA]), float(x0[S.THETA])
-    end = {S.PSI: (x0[S.PSI] + np.pi, x0[S.PSI] + np.pi), S.PHI: (0.0, 0.0), S.P: (0.0, 0.0),
-           S.R: (0.0, 0.0), S.ALPHA: (a0 - HERBST_FINAL_ALPHA_RAD, a0 + HERBST_FINAL_ALPHA_RAD),
-           S.THETA: (th0 - HERBST_FINAL_PITCH_RAD, th0 + HERBST_FINAL_PITCH_RAD)}
-    path = {S.BETA: (-beta_max_rad, beta_max_rad), S.THETA: (-theta_max_rad, theta_max_rad)}
+@dataclass(frozen=True)
+class HerbstSpec:
+    """The reversal's bounds, from the maneuver's criteria (rad)."""
+
+    beta_max_rad: float
+    final_phi_rad: float
+    final_alpha_rad: float
+    heading_change_rad: float
+
+    @classmethod
+    def from_maneuver(cls, name: str = "herbst") -> HerbstSpec:
+        from harness import maneuvers
+
+        c = maneuvers.load(name).criteria
+        return cls(c["beta_abs_max_deg"] * DEG, c["final_phi_abs_max_deg"] * DEG,
+                   c["final_alpha_error_max_deg"] * DEG, c["heading_change_min_deg"] * DEG)
+
+
+def herbst_problem(x0: np.ndarray, spec: HerbstSpec, n: int = HERBST_N,
+                   theta_max_rad: float = HERBST_PITCH_MAX_RAD) -> Problem:
+    """Least time to a heading turned right by at least the spec's change (180 deg), |beta|
+    within its bound at every node, ending wings level (module docstring and
+    :data:`HERBST_FINAL_PITCH_RAD`): |phi| within the maneuver's bound, p and r at rest,
+    alpha within the maneuver's 2 deg of trim, the pitch within 30 deg of level; the pitch
+    within ``theta_max_rad`` throughout (:data:`HERBST_PITCH_MAX_RAD`)."""
+    a0, psi0 = float(x0[S.ALPHA]), float(x0[S.PSI])
+    rate = (-HERBST_FINAL_RATE_RAD_S, HERBST_FINAL_RATE_RAD_S)
+    end = {S.PSI: (psi0 + spec.heading_change_rad, psi0 + 2.0 * np.pi),
+           S.PHI: (-spec.final_phi_rad, spec.final_phi_rad), S.P: rate, S.R: rate,
+           S.ALPHA: (a0 - spec.final_alpha_rad, a0 + spec.final_alpha_rad),
+           S.THETA: (-HERBST_FINAL_PITCH_RAD, HERBST_FINAL_PITCH_RAD)}
+    path = {S.BETA: (-spec.beta_max_rad, spec.beta_max_rad),
+            S.THETA: (-theta_max_rad, theta_max_rad)}
     phase = Phase("reversal", n, timed=True, path=path, end=end, max_s=60.0)
     return Problem("herbst", x0, (phase,), n_sub=2)
 
 
-def herbst_guess(flown: Flown) -> Guess:
-    """The flown Herbst up to where its heading change is largest."""
-    i = int(np.argmax(np.abs(flown.x[:, S.PSI] - flown.x[0, S.PSI])))
+def herbst_guess(flown: Flown, problem: Problem) -> Guess:
+    """The flown Herbst up to the first time it meets the problem's end (heading reversed,
+    wings level), so the guess starts feasible; to its largest heading change if never."""
+    end = problem.phases[-1].end
+    ok = np.ones(len(flown.t_s), bool)
+    for j, (a, b) in end.items():
+        ok &= (flown.x[:, j] >= a) & (flown.x[:, j] <= b)
+    i = int(np.argmax(ok)) if ok.any() else int(
+        np.argmax(np.abs(flown.x[:, S.PSI] - flown.x[0, S.PSI])))
     return Guess(flown.t_s, flown.x, flown.u[:, U.THROTTLE], (float(flown.t_s[i]),))
 
 
@@ -809,7 +860,7 @@ def pullup_bound(target_deg: float, vt_fps: float, alt_ft: float, out_dir: Path,
 
 
 def herbst_bound(vt_fps: float, alt_ft: float, out_dir: Path, n: int = HERBST_N,
-                 beta_max_deg: float = HERBST_BETA_MAX_RAD / DEG, verbose: bool = False,
+                 verbose: bool = False,
                  log=print) -> tuple[dict, Solution]:
     """The Herbst reversal's bound at one condition: fly the LQR Herbst as the guess, solve,
     replay on JSBSim; ``bound-herbst-<tag>.json`` in ``out_dir``."""
@@ -818,8 +869,11 @@ def herbst_bound(vt_fps: float, alt_ft: float, out_dir: Path, n: int = HERBST_N,
     x0 = trim_state(vt_fps, alt_ft)
     _note(log, f"herbst at {vt_fps:g} ft/s, {alt_ft:g} ft: flying the LQR guess")
     guess_log = fly("herbst", "lqr", out_dir / f"guess-herbst-{tag}.mcap", vt_fps, alt_ft)
+    spec = HerbstSpec.from_maneuver()
+    beta_max_deg = spec.beta_max_rad / DEG
     _note(log, f"  solving the reversal ({n} intervals, |beta| <= {beta_max_deg:g} deg) ...")
-    sol = solve(herbst_problem(x0, n, beta_max_deg * DEG), herbst_guess(read_flown(guess_log)),
+    problem = herbst_problem(x0, spec, n)
+    sol = solve(problem, herbst_guess(read_flown(guess_log), problem),
                 verbose=verbose)
     _note(log, f"    {sol.stats['status']}: {sol.objective_s:.3f} s after "
                f"{sol.stats['iterations']} iterations, {sol.stats['solve_time_s']:.1f} s")
