@@ -26,10 +26,17 @@ command the plant is given is ``cmd(t)``, replayed at 1 kHz. Over an interval th
 exact (linear in time) and the airframe takes ``n_sub`` RK4 steps seeing them at their stage
 times.
 
-**Held fixed, and why.** The throttle is held at full afterburner (1.0) from the start: more
-thrust only helps a least-time maneuver here, and a free throttle is degenerate (0.5..1 gives
-the same thrust until the spool reaches military power, seconds away) and meets the spool
-model's steep tanh, which stalled IPOPT. The pull-up, a wings-level maneuver, holds aileron
+**Held fixed, and why.** The throttle is held at military power (0.5) from the start, in the
+model and in the replay: more thrust only helps a least-time maneuver here, and a free
+throttle is degenerate and meets the spool model's steep tanh, which stalled IPOPT. Not the
+afterburner: the model (:func:`aircraft.model.pa_dot`) lights it only once Pa reaches 50 %,
+which its spool approaches from below but never reaches (exponentially, tau ~ 0.02 s), so
+integrated finely the model's full throttle *is* military power, and only a coarse RK4 step
+overshooting 50 % lights it (measured: at 1.4 s with 50 ms steps, never with 10 ms): thrust
+that depends on the step size. At military both branches of the engine model agree at 50 %
+(continuous). The bound is therefore at military power; a controller on JSBSim with the
+afterburner has more thrust, which in the seconds of a pull-up moves the airspeed by a few
+ft/s (and the Herbst's speed bleed more; see the README). The pull-up, a wings-level maneuver, holds aileron
 and rudder at zero; left free, the symmetric optimum is a saddle in their directions and
 IPOPT wandered in them without converging.
 
@@ -102,9 +109,8 @@ POS = tuple(range(N_X, act.N_XA))
 #: The replay's plant rate and control period: 1 kHz, so the command follows cmd(t) closely
 #: (the lag sees a 1 ms hold: 98 % of the asked rate).
 REPLAY_RATE_HZ = 1000.0
-#: Engine power (Pa, %) at which the model's afterburner lights, and the throttle that asks
-#: for military power (aircraft.model.pa_dot: N2 at maximum, no afterburner).
-AB_LIGHT_PCT = 50.0
+#: The throttle that asks for military power (aircraft.model.pa_dot: N2 at maximum, no
+#: afterburner): the bound's (module docstring).
 MILITARY = 0.5
 #: The replay starts where the maneuvers step (pullup.toml's alpha step, herbst.toml's ramp).
 REPLAY_START_S = 1.0
@@ -134,8 +140,10 @@ class Problem:
     name: str
     x0: np.ndarray  # (N_XA,) the start, fixed
     phases: tuple[Phase, ...]
-    n_sub: int = 1  # RK4 steps per interval
-    throttle: float = 1.0  # held there (module docstring)
+    #: RK4 steps per interval: at most ~75 ms each, where the engine's spool (a ~0.02 s lag
+    #: near military) is still integrated stably (measured: 137 ms steps hold Pa at 48 %)
+    n_sub: int = 2
+    throttle: float = MILITARY  # held there (module docstring)
     symmetric: bool = False  # aileron and rudder held at zero (a wings-level maneuver)
     smooth: float = 0.0  # weight on the surfaces' mean squared rate (share of the limit)
 
@@ -180,15 +188,6 @@ class Solution:
         u = np.zeros((t.size, N_U))
         u[:, U.THROTTLE] = self.throttle[k]
         u[:, list(act.SURFACES)] = act.command_for_rate(pos, self.rate[k])
-        # The model lights the afterburner only once N2 is at military (Pa 50); JSBSim at
-        # once. To the model, military and full throttle are the same command until then; the
-        # plant gets military until the model's afterburner lights, so its engine follows the
-        # model's (module docstring).
-        ts, xs = self.simulate()
-        lit = xs[:, S.PA] >= AB_LIGHT_PCT
-        t_lit = ts[np.argmax(lit)] if lit.any() else np.inf
-        u[:, U.THROTTLE] = np.where(t < t_lit - 1e-9, np.minimum(u[:, U.THROTTLE], MILITARY),
-                                    u[:, U.THROTTLE])
         return u
 
     def simulate(self, dt_s: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
@@ -668,7 +667,7 @@ def herbst_problem(x0: np.ndarray, spec: HerbstSpec, n: int = HERBST_N,
     path = {S.BETA: (-spec.beta_max_rad, spec.beta_max_rad),
             S.THETA: (-theta_max_rad, theta_max_rad)}
     phase = Phase("reversal", n, timed=True, path=path, end=end, max_s=60.0)
-    return Problem("herbst", x0, (phase,), n_sub=2)
+    return Problem("herbst", x0, (phase,), n_sub=4)
 
 
 def herbst_guess(flown: Flown, problem: Problem) -> Guess:
@@ -726,10 +725,8 @@ def dynamics_residual(sol: Solution, dt_s: float = CHECK_STEP_S) -> dict[str, fl
     independent integration: every interval re-integrated from its node with its commands by
     fixed-step RK4 at ``dt_s`` (all intervals at once, each in the same number of steps), so it
     measures the transcription's own RK4 error. (A variable-step CVODES check failed on the
-    Herbst: its error test gives up where the engine's spool model switches to the
-    afterburner's lag.) The airframe's states, and the engine's Pa apart: the model's Pa jumps
-    from the spool to the afterburner's 0.05 s lag at 50 %, which a fixed step does not
-    resolve over the interval that crosses it (about a tenth of a second of thrust)."""
+    Herbst: its error test gave up at the engine model's switch to the afterburner, which the
+    bound no longer asks for.) The airframe's states scaled, the engine's Pa in %."""
     n = len(sol.rate)
     h = np.diff(sol.t_s)
     m = max(1, math.ceil(float(h.max()) / dt_s - 1e-9))
@@ -913,7 +910,7 @@ def _model_record() -> dict:
     return {"aero": f"JSBSim tables, corners rounded over {TABLE_CORNER} of a cell",
             "actuators": "aircraft.actuators: lag 20.2 rad/s, rate and position limits; "
                          "command cmd = pos + v / lag over each interval",
-            "throttle": "full (military until the model's afterburner lights)",
+            "throttle": "military power (0.5), no afterburner (module docstring)",
             "integrator": "RK4 per interval, surfaces exact"}
 
 
