@@ -31,6 +31,13 @@ def bound(tmp_path_factory):
     return result, sols
 
 
+@pytest.fixture(scope="module")
+def lqr_log(tmp_path_factory):
+    """The LQR flown on the same pull-up (viper run pullup --target-deg 30), its log."""
+    return B.fly("pullup", "lqr", tmp_path_factory.mktemp("lqr") / "lqr.mcap", VT_FPS, ALT_FT,
+                 TARGET_DEG)
+
+
 def test_every_problem_converges_and_the_json_says_what_it_found(bound):
     result, sols = bound
     assert all(s.stats["success"] for s in sols.values()), {
@@ -59,10 +66,12 @@ def test_optimum_keeps_every_actuator_limit_and_the_dynamics(bound):
         assert c["command_excess_rad"] <= 1e-6, kind
         assert c["position_excess_rad"] <= 1e-6, kind
         assert c["max_defect_scaled"] <= 1e-7, kind
-    # Against CVODES at 1e-10 from every node: the transcription's RK4 over 80 ms intervals
-    # (scaled units: rad, rad/s, 100 ft/s, 1000 ft) is within 2e-3, i.e. 0.1 deg of alpha.
-    res = B.dynamics_residual(sols["settle"])
-    assert res["airframe_scaled"] < 2e-3, res
+        # Against RK4 at 0.5 ms from every node (an integration 100x finer than the
+        # transcription's two steps per interval of up to 100 ms): within 5e-4 in scaled units
+        # (rad, rad/s, 100 ft/s, 1000 ft), i.e. 0.03 deg of alpha (measured 4e-5 .. 8e-5), and
+        # the engine within 0.5 % Pa (measured 0.09 %).
+        res = B.dynamics_residual(sol)
+        assert res["airframe_scaled"] < 5e-4 and res["pa_pct"] < 0.5, (kind, res)
 
 
 def test_elevator_is_bang_bang_where_the_capture_is_timed(bound):
@@ -91,9 +100,9 @@ def test_replay_on_jsbsim_follows_the_model_and_keeps_its_rate_limiter_idle(boun
     assert run_metrics(run)["limit_violations"]["count"] == 0
 
 
-def test_a_controller_never_rises_or_settles_faster_than_the_bound(bound, tmp_path):
+def test_a_controller_never_rises_or_settles_faster_than_the_bound(bound, lqr_log):
     result, _ = bound
-    log = B.fly("pullup", "lqr", tmp_path / "lqr.mcap", VT_FPS, ALT_FT, TARGET_DEG)
+    log = lqr_log
     m = run_metrics(read_run(log))["alpha"]
     assert m["rise_time_s"] >= result["rise_time_s"], (
         f"the LQR rose in {m['rise_time_s']:.3f} s, below the bound's "
@@ -105,9 +114,9 @@ def test_a_controller_never_rises_or_settles_faster_than_the_bound(bound, tmp_pa
     assert r["rise_time_s"]["ratio"] == pytest.approx(m["rise_time_s"] / result["rise_time_s"])
 
 
-def test_metrics_cli_gives_ratios_to_the_bound(bound, tmp_path, capsys):
+def test_metrics_cli_gives_ratios_to_the_bound(bound, lqr_log, capsys):
     result, _ = bound
-    log = B.fly("pullup", "lqr", tmp_path / "lqr.mcap", VT_FPS, ALT_FT, TARGET_DEG)
+    log = lqr_log
     assert main(["metrics", str(log), "--bound", result["json"]]) == 0
     out = capsys.readouterr().out
     assert "lqr: alpha rise_time_s " in out and "x the bound" in out
@@ -164,3 +173,18 @@ def test_bound_cli_refuses_bad_input_in_one_line(capsys, tmp_path):
     assert e.value.code == 2
     err = capsys.readouterr().err.strip()
     assert "invalid choice: 'loop'" in err and "\n" not in err, err
+
+
+def test_bound_cli_writes_the_json_and_the_plot_with_a_flown_run(lqr_log, tmp_path, capsys):
+    """`viper bound pullup` end to end on coarse grids: the JSON `viper compare --bound` reads
+    (rise_time_s), the replay's log and the plot overlaying the LQR's flight."""
+    out = tmp_path / "b"
+    assert main(["bound", "pullup", "--target-deg", "30", "--coarse", "4", "--quiet",
+                 "--out", str(out), "--compare", str(lqr_log)]) == 0
+    text = capsys.readouterr().out
+    data = json.loads((out / "bound-pullup-30deg-500fps-15000ft.json").read_text())
+    assert f"rise 10-90 % {data['rise_time_s']:.3f} s" in text
+    # the coarse bound is near the fine one (measured 0.534 s on the test's grid)
+    assert 0.4 < data["rise_time_s"] < 0.7 and data["converged"], data["problems"]
+    assert (out / "bound-pullup-30deg-500fps-15000ft.png").stat().st_size > 10_000
+    assert read_run(data["replay"]["log"]).metadata["run"]["controller"] == "replay"
