@@ -36,9 +36,9 @@ overshooting 50 % lights it (measured: at 1.4 s with 50 ms steps, never with 10 
 that depends on the step size. At military both branches of the engine model agree at 50 %
 (continuous). The bound is therefore at military power; a controller on JSBSim with the
 afterburner has more thrust, which in the seconds of a pull-up moves the airspeed by a few
-ft/s (and the Herbst's speed bleed more; see the README). The pull-up, a wings-level maneuver, holds aileron
-and rudder at zero; left free, the symmetric optimum is a saddle in their directions and
-IPOPT wandered in them without converging.
+ft/s (and the Herbst's speed bleed more; see the README). The pull-up, a wings-level
+maneuver, holds aileron and rudder at zero; left free, the symmetric optimum is a saddle in
+their directions and IPOPT wandered in them without converging.
 
 **The pull-up**: three problems, each the least time of one metric of :mod:`harness.metrics`,
 so each number bounds that metric (not a property of one trajectory):
@@ -60,10 +60,13 @@ so each number bounds that metric (not a property of one trajectory):
 Free phases the objective does not time weigh 1e-3 per second (so they are not degenerate);
 that can lengthen the timed phase only by 1e-3 of the time it saves them.
 
-**The Herbst-type reversal**: least time to a heading reversed by 180 deg, with |beta| within
-the maneuver's bound (5 deg) at every node, back to wings level (phi = p = r = 0) and alpha
-within the maneuver's 2 deg of trim. Pitch stays within 85 deg everywhere: the model's Euler
-angles are singular at 90 deg (a loop over the top is outside this model's reach).
+**The Herbst-type reversal**: least time to a heading turned by at least 180 deg, with
+|beta| within the maneuver's bound (herbst.toml: 3 deg) at every node, back to wings level
+(|phi| within the maneuver's 10 deg, p and r within 5 deg/s) with alpha within the
+maneuver's 2 deg of trim and the pitch within 30 deg of level. Pitch stays within 30 deg
+throughout by default (a turn, as herbst.toml flies it); ``--max-pitch-deg 85`` (the Euler
+angles' limit: a loop over the top is outside this model's reach) lets it dive through the
+vertical instead.
 
 **Guesses** come from a flown run (the LQR pull-up or Herbst through the bridge, read back from
 its MCAP log): the problem's phases are laid onto the run's own crossing times; the surface
@@ -670,16 +673,27 @@ def herbst_problem(x0: np.ndarray, spec: HerbstSpec, n: int = HERBST_N,
     return Problem("herbst", x0, (phase,), n_sub=4)
 
 
+def time_meeting_end(flown: Flown, problem: Problem) -> float | None:
+    """The first time (s from the start) a flown run meets the problem's end (for the Herbst:
+    heading reversed, wings level) with its path bounds held until then; None if never."""
+    ok = np.ones(len(flown.t_s), bool)
+    for j, (a, b) in problem.phases[-1].end.items():
+        ok &= (flown.x[:, j] >= a) & (flown.x[:, j] <= b)
+    inside = np.ones(len(flown.t_s), bool)
+    for j, (a, b) in problem.phases[-1].path.items():
+        inside &= (flown.x[:, j] >= a) & (flown.x[:, j] <= b)
+    held = np.cumprod(inside).astype(bool)  # the path bounds held from the start to here
+    hit = np.flatnonzero(ok & held)
+    return float(flown.t_s[hit[0]]) if hit.size else None
+
+
 def herbst_guess(flown: Flown, problem: Problem) -> Guess:
     """The flown Herbst up to the first time it meets the problem's end (heading reversed,
     wings level), so the guess starts feasible; to its largest heading change if never."""
-    end = problem.phases[-1].end
-    ok = np.ones(len(flown.t_s), bool)
-    for j, (a, b) in end.items():
-        ok &= (flown.x[:, j] >= a) & (flown.x[:, j] <= b)
-    i = int(np.argmax(ok)) if ok.any() else int(
-        np.argmax(np.abs(flown.x[:, S.PSI] - flown.x[0, S.PSI])))
-    return Guess(flown.t_s, flown.x, flown.u[:, U.THROTTLE], (float(flown.t_s[i]),))
+    t_end = time_meeting_end(flown, problem)
+    if t_end is None:
+        t_end = float(flown.t_s[int(np.argmax(np.abs(flown.x[:, S.PSI] - flown.x[0, S.PSI])))])
+    return Guess(flown.t_s, flown.x, flown.u[:, U.THROTTLE], (t_end,))
 
 
 # ------------------------------------------------------------------------------- checks
@@ -857,21 +871,24 @@ def pullup_bound(target_deg: float, vt_fps: float, alt_ft: float, out_dir: Path,
 
 
 def herbst_bound(vt_fps: float, alt_ft: float, out_dir: Path, n: int = HERBST_N,
-                 verbose: bool = False,
+                 pitch_max_deg: float = HERBST_PITCH_MAX_RAD / DEG, verbose: bool = False,
                  log=print) -> tuple[dict, Solution]:
-    """The Herbst reversal's bound at one condition: fly the LQR Herbst as the guess, solve,
-    replay on JSBSim; ``bound-herbst-<tag>.json`` in ``out_dir``."""
+    """The Herbst reversal's bound at one condition (pitch within ``pitch_max_deg``
+    throughout): fly the LQR Herbst as the guess, solve, replay on JSBSim;
+    ``bound-herbst-<tag>.json`` in ``out_dir``. The LQR's own time to the same end (heading
+    reversed, wings level: :func:`herbst_guess`) is recorded beside it."""
     out_dir = Path(out_dir)
-    tag = _tag(None, vt_fps, alt_ft)
+    tag = _tag(None, vt_fps, alt_ft) + ("" if pitch_max_deg == HERBST_PITCH_MAX_RAD / DEG
+                                        else f"-pitch{pitch_max_deg:g}")
     x0 = trim_state(vt_fps, alt_ft)
     _note(log, f"herbst at {vt_fps:g} ft/s, {alt_ft:g} ft: flying the LQR guess")
     guess_log = fly("herbst", "lqr", out_dir / f"guess-herbst-{tag}.mcap", vt_fps, alt_ft)
     spec = HerbstSpec.from_maneuver()
     beta_max_deg = spec.beta_max_rad / DEG
     _note(log, f"  solving the reversal ({n} intervals, |beta| <= {beta_max_deg:g} deg) ...")
-    problem = herbst_problem(x0, spec, n)
-    sol = solve(problem, herbst_guess(read_flown(guess_log), problem),
-                verbose=verbose)
+    problem = herbst_problem(x0, spec, n, pitch_max_deg * DEG)
+    guess = herbst_guess(read_flown(guess_log), problem)
+    sol = solve(problem, guess, verbose=verbose)
     _note(log, f"    {sol.stats['status']}: {sol.objective_s:.3f} s after "
                f"{sol.stats['iterations']} iterations, {sol.stats['solve_time_s']:.1f} s")
     _note(log, "  replaying it on JSBSim ...")
@@ -881,8 +898,15 @@ def herbst_bound(vt_fps: float, alt_ft: float, out_dir: Path, n: int = HERBST_N,
     result = {
         "maneuver": "herbst",
         "conditions": {"vt_fps": vt_fps, "alt_ft": alt_ft, "beta_max_deg": beta_max_deg,
-                       "heading_change_deg": 180.0, "alpha_trim_deg": x0[S.ALPHA] / DEG},
+                       "heading_change_deg": spec.heading_change_rad / DEG,
+                       "final_phi_max_deg": spec.final_phi_rad / DEG,
+                       "final_rates_max_dps": HERBST_FINAL_RATE_RAD_S / DEG,
+                       "final_alpha_error_max_deg": spec.final_alpha_rad / DEG,
+                       "pitch_max_deg": pitch_max_deg,
+                       "final_pitch_max_deg": HERBST_FINAL_PITCH_RAD / DEG,
+                       "alpha_trim_deg": x0[S.ALPHA] / DEG, "throttle": problem.throttle},
         "reversal_time_s": sol.objective_s,
+        "lqr_reversal_time_s": time_meeting_end(read_flown(guess_log), problem),
         "final_time_s": sol.final_time_s,
         "converged": sol.stats["success"],
         "max_alpha_deg": float(x[:, S.ALPHA].max() / DEG),
@@ -1042,14 +1066,23 @@ def bound_table(out_dir: Path, intervals: dict | None = None, log=print,
     lines += [f"| {name} | {tr:.1f} | {ts:.1f} | {os_:.1f} |"
               for name, (tr, ts, os_) in DISSERTATION_7_1.items()]
     vt, alt = TABLE_CONDITIONS[0]
-    h, _ = herbst_bound(vt, alt, out_dir, log=log)
-    lines += ["", f"| Herbst reversal (180 deg, abs(beta) <= {h['conditions']['beta_max_deg']:g} "
-              "deg, back to wings level) | least time (s) | max alpha (deg) | pitch range "
-              "(deg) | replay alpha error 1st s / all (deg) |", "|---|---|---|---|---|",
-              f"| {vt:g} ft/s, {alt:g} ft{'' if h['converged'] else ' (not converged)'} | "
-              f"{h['reversal_time_s']:.2f} | {h['max_alpha_deg']:.1f} | "
-              f"{h['pitch_range_deg'][0]:.0f} .. {h['pitch_range_deg'][1]:.0f} | "
-              f"{h['max_alpha_error_first_s_deg']:.2f} / {h['max_alpha_error_deg']:.2f} |"]
+    lines += ["", "| Herbst reversal at 500 ft/s, 15000 ft (heading >= 180 deg, abs(beta) <= 3 "
+              "deg; at the end abs(phi) <= 10 deg, p, r <= 5 deg/s, alpha within 2 deg of trim, "
+              "abs(theta) <= 30 deg) | bound (s) | LQR on JSBSim (s) | max alpha (deg) | "
+              "pitch range (deg) | altitude change (ft) | replay alpha error 1st s / all (deg) "
+              "|", "|---" * 7 + "|"]
+    for pitch in (HERBST_PITCH_MAX_RAD / DEG, THETA_MAX_RAD / DEG):
+        h, _ = herbst_bound(vt, alt, out_dir, pitch_max_deg=pitch, log=log)
+        lqr = h["lqr_reversal_time_s"]
+        lines.append(
+            f"| abs(theta) <= {pitch:g} deg throughout"
+            f"{'' if h['converged'] else ' (IPOPT did not converge)'} | "
+            f"{h['reversal_time_s']:.2f} | "
+            + ("never meets the end" if lqr is None else
+               f"{lqr:.2f} ({lqr / h['reversal_time_s']:.2f}x)")
+            + f" | {h['max_alpha_deg']:.1f} | {h['pitch_range_deg'][0]:.0f} .. "
+            f"{h['pitch_range_deg'][1]:.0f} | {h['altitude_change_ft']:.0f} | "
+            f"{h['max_alpha_error_first_s_deg']:.2f} / {h['max_alpha_error_deg']:.2f} |")
     if notes:
         lines += ["", *notes]
     return "\n".join(lines)
@@ -1074,6 +1107,9 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
                    help="folder for the JSON, plot and logs (default logs/bound)")
     p.add_argument("--compare", type=Path, nargs="+", default=[], metavar="LOG",
                    help="runs (MCAP logs) to overlay on the plot")
+    p.add_argument("--max-pitch-deg", type=float, default=HERBST_PITCH_MAX_RAD / DEG,
+                   help="herbst: |theta| bound throughout, deg (30: a turn; up to 85, the Euler "
+                   "angles' limit, where the least time is a dive through the vertical)")
     p.add_argument("--coarse", type=int, default=1, metavar="K",
                    help="divide every phase's intervals by K (quick looks)")
     p.add_argument("--quiet", action="store_true", help="no IPOPT progress")
@@ -1085,6 +1121,9 @@ def _check_args(a: argparse.Namespace) -> None:
         raise ValueError(f"--vt {a.vt:g} ft/s; allowed: 150 .. 1500 ft/s")
     if not (500.0 <= a.alt <= 50000.0):
         raise ValueError(f"--alt {a.alt:g} ft; allowed: 500 .. 50000 ft")
+    if not (5.0 <= a.max_pitch_deg <= THETA_MAX_RAD / DEG):
+        raise ValueError(f"--max-pitch-deg {a.max_pitch_deg:g}; allowed: 5 .. "
+                         f"{THETA_MAX_RAD / DEG:g} deg (the Euler angles' limit)")
     if a.coarse < 1:
         raise ValueError(f"--coarse {a.coarse}; allowed: an integer >= 1")
     if a.target_deg is not None and (a.maneuver != "pullup" or not 0.0 < a.target_deg <= 45.0):
@@ -1121,7 +1160,8 @@ def cmd_bound(a: argparse.Namespace) -> int:
         print(f"  the least-settling optimum: rise {_f(o['rise_time_s'], '.3f')} s, overshoot "
               f"{_f(o['overshoot_pct'], '.1f')} %, ends at {res['final_time_s']:.2f} s")
     else:
-        res, _ = herbst_bound(a.vt, a.alt, a.out, verbose=not a.quiet)
+        res, _ = herbst_bound(a.vt, a.alt, a.out, pitch_max_deg=a.max_pitch_deg,
+                              verbose=not a.quiet)
         print(f"Herbst reversal at {a.vt:g} ft/s, {a.alt:g} ft: least time "
               f"{res['reversal_time_s']:.3f} s (alpha up to {res['max_alpha_deg']:.1f} deg, "
               f"pitch {res['pitch_range_deg'][0]:.0f} .. {res['pitch_range_deg'][1]:.0f} deg)"
