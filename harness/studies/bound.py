@@ -149,6 +149,8 @@ class Problem:
     throttle: float = MILITARY  # held there (module docstring)
     symmetric: bool = False  # aileron and rudder held at zero (a wings-level maneuver)
     smooth: float = 0.0  # weight on the surfaces' mean squared rate (share of the limit)
+    #: alpha's upper bound everywhere (rad): the tables' end unless a problem says otherwise
+    alpha_max_rad: float = ALPHA_TABLE_RAD[1]
 
     @property
     def n(self) -> int:
@@ -360,6 +362,7 @@ def solve(problem: Problem, guess: Guess, verbose: bool = False, max_iter: int =
     ubg = [np.zeros(act.N_XA * n), stop, stop]
 
     box_lo, box_hi = box_bounds()
+    box_hi[S.ALPHA] = problem.alpha_max_rad
     lo, hi = np.tile(box_lo, (n + 1, 1)), np.tile(box_hi, (n + 1, 1))
     lo[0] = hi[0] = problem.x0
     fa = act.augmented_dynamics(model(), ca.MX)
@@ -522,8 +525,10 @@ PULLUP_KINDS = ("settle", "rise", "band")
 #: reach, recover, hold). ``--coarse`` divides them.
 PULLUP_N = {"settle": (40, 20), "rise": (12, 24), "band": (36,)}
 #: The problems' band is this share of the metric's: alpha between nodes may bulge past a
-#: node's bound by ~h^2 (0.007 deg at the hold's 50 ms), which the metric would count.
-BAND_MARGIN = 0.98
+#: node's bound, which the metric would count (measured with 0.98: 0.012 deg past the band
+#: in the hold's 50 ms intervals, 0.5 % of the 30 deg pull-up's band; the re-integrated
+#: optimum then "settled" 0.18 s late). 0.9 costs the bound a few ms.
+BAND_MARGIN = 0.9
 
 
 @dataclass(frozen=True)
@@ -575,7 +580,12 @@ def pullup_problem(spec: PullupSpec, kind: str, n: tuple[int, ...] | None = None
                         max_s=RECOVER_MAX_S),
                   Phase("rise", n[1], timed=True, path={S.ALPHA: (-np.inf, a90)},
                         end={S.ALPHA: (a90, a90)}))
-    return Problem(f"pullup_{kind}", spec.x0, phases, symmetric=True)
+    # A target at the tables' end (45 deg) has half its band beyond them; there JSBSim holds
+    # the end values and so does the model (equal, if not physics). Bounding alpha at the end
+    # made the hold's equilibrium sit on the bound and IPOPT ran out of iterations (measured:
+    # settling at 45 deg, 500 iterations from the flight and from the band optimum).
+    return Problem(f"pullup_{kind}", spec.x0, phases, symmetric=True,
+                   alpha_max_rad=max(ALPHA_TABLE_RAD[1], tgt + band))
 
 
 def _first(t: np.ndarray, ok: np.ndarray, default: float) -> float:
@@ -823,15 +833,37 @@ def pullup_bound(target_deg: float, vt_fps: float, alt_ft: float, out_dir: Path,
     guess_log = fly("pullup", "lqr", out_dir / f"guess-pullup-{tag}.mcap", vt_fps, alt_ft,
                     target_deg, duration_s=REPLAY_START_S + GUESS_AFTER_STEP_S,
                     options={"ref_filter_rad_s": GUESS_REF_FILTER})
+    flight = read_flown(guess_log)
     sols: dict[str, Solution] = {}
-    for kind in PULLUP_KINDS:
+
+    def attempt(kind: str, start: Flown, name: str) -> Solution:
         n = intervals[kind]
-        start = read_flown(guess_log) if kind == "settle" else sols["settle"].as_flown()
-        _note(log, f"  solving {kind} ({sum(n)} intervals) ...")
-        sols[kind] = sol = solve(pullup_problem(spec, kind, n), pullup_guess(start, spec, kind),
-                                 verbose=verbose)
+        _note(log, f"  solving {kind} ({sum(n)} intervals) from {name} ...")
+        sol = solve(pullup_problem(spec, kind, n), pullup_guess(start, spec, kind),
+                    verbose=verbose)
+        sol.stats["guess"] = name
         _note(log, f"    {sol.stats['status']}: {sol.objective_s:.4f} s after "
                    f"{sol.stats['iterations']} iterations, {sol.stats['solve_time_s']:.1f} s")
+        return sol
+
+    # Settling from the flight, the others from the settling optimum. A failed solve is
+    # retried from another converged optimum: at 45 deg (the tables' end) settling from the
+    # flight ran out of iterations, and the time-to-band problem (from the flight) converges;
+    # its optimum is a good start for the others.
+    sols["settle"] = attempt("settle", flight, "the LQR flight")
+    if not sols["settle"].stats["success"]:
+        sols["band"] = attempt("band", flight, "the LQR flight")
+        if sols["band"].stats["success"]:
+            sols["settle"] = attempt("settle", sols["band"].as_flown(), "the band optimum")
+    for kind in ("rise", "band"):
+        if kind in sols and sols[kind].stats["success"]:
+            continue
+        base = "settle" if sols["settle"].stats["success"] else "band"
+        sols[kind] = attempt(kind, sols[base].as_flown(), f"the {base} optimum")
+        if (kind == "rise" and not sols[kind].stats["success"] and "band" in sols
+                and sols["band"].stats["success"]):
+            sols[kind] = attempt(kind, sols["band"].as_flown(), "the band optimum")
+    sols = {k: sols[k] for k in PULLUP_KINDS}
     best = sols["settle"]
     _note(log, "  replaying the settling optimum on JSBSim ...")
     replay_log = replay(best, "pullup", out_dir / f"replay-pullup-{tag}.mcap", vt_fps, alt_ft,
