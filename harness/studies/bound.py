@@ -642,7 +642,8 @@ HERBST_FINAL_PITCH_RAD = 30.0 * DEG
 #: Pitch bound throughout (default): the herbst maneuver is a turn, not a split-S. Left at
 #: the Euler limit (85 deg), the least time is a dive through the vertical (measured: 8.95 s,
 #: theta -83 deg), a different maneuver than any controller flies on herbst.toml.
-HERBST_PITCH_MAX_RAD = 30.0 * DEG
+HERBST_PITCH_MAX_DEG = 30.0
+HERBST_PITCH_MAX_RAD = HERBST_PITCH_MAX_DEG * DEG
 HERBST_N = 60
 
 
@@ -903,14 +904,14 @@ def pullup_bound(target_deg: float, vt_fps: float, alt_ft: float, out_dir: Path,
 
 
 def herbst_bound(vt_fps: float, alt_ft: float, out_dir: Path, n: int = HERBST_N,
-                 pitch_max_deg: float = HERBST_PITCH_MAX_RAD / DEG, verbose: bool = False,
+                 pitch_max_deg: float = HERBST_PITCH_MAX_DEG, verbose: bool = False,
                  log=print) -> tuple[dict, Solution]:
     """The Herbst reversal's bound at one condition (pitch within ``pitch_max_deg``
     throughout): fly the LQR Herbst as the guess, solve, replay on JSBSim;
     ``bound-herbst-<tag>.json`` in ``out_dir``. The LQR's own time to the same end (heading
     reversed, wings level: :func:`herbst_guess`) is recorded beside it."""
     out_dir = Path(out_dir)
-    tag = _tag(None, vt_fps, alt_ft) + ("" if pitch_max_deg == HERBST_PITCH_MAX_RAD / DEG
+    tag = _tag(None, vt_fps, alt_ft) + ("" if pitch_max_deg == HERBST_PITCH_MAX_DEG
                                         else f"-pitch{pitch_max_deg:g}")
     x0 = trim_state(vt_fps, alt_ft)
     _note(log, f"herbst at {vt_fps:g} ft/s, {alt_ft:g} ft: flying the LQR guess")
@@ -1103,7 +1104,7 @@ def bound_table(out_dir: Path, intervals: dict | None = None, log=print,
               "abs(theta) <= 30 deg) | bound (s) | LQR on JSBSim (s) | max alpha (deg) | "
               "pitch range (deg) | altitude change (ft) | replay alpha error 1st s / all (deg) "
               "|", "|---" * 7 + "|"]
-    for pitch in (HERBST_PITCH_MAX_RAD / DEG, THETA_MAX_RAD / DEG):
+    for pitch in (HERBST_PITCH_MAX_DEG, THETA_MAX_RAD / DEG):
         h, _ = herbst_bound(vt, alt, out_dir, pitch_max_deg=pitch, log=log)
         lqr = h["lqr_reversal_time_s"]
         lines.append(
@@ -1129,17 +1130,17 @@ def add_subcommand(sub: argparse._SubParsersAction) -> None:
                        "the plant's actuator limits, flown open loop on JSBSim")
     p.add_argument("maneuver", choices=("pullup", "herbst", "table"),
                    help="pullup (alpha step), herbst (heading reversal), or table: the README's "
-                   "table (every condition and target, the LQR and LMPC flown there, the "
-                   "Herbst) written to OUT/table.md")
+                   "table (every condition and target, the LQR, LMPC and NMPC flown there, "
+                   "the Herbst) written to OUT/table.md")
     p.add_argument("--target-deg", type=float, default=None,
                    help="pull-up alpha target, deg (default: pullup.toml's, 30)")
     p.add_argument("--vt", type=float, default=500.0, help="trim airspeed, ft/s")
     p.add_argument("--alt", type=float, default=15000.0, help="trim altitude, ft")
     p.add_argument("--out", type=Path, default=Path("logs/bound"),
-                   help="folder for the JSON, plot and logs (default logs/bound)")
+                   help="folder for the JSON, plot and logs")
     p.add_argument("--compare", type=Path, nargs="+", default=[], metavar="LOG",
                    help="runs (MCAP logs) to overlay on the plot")
-    p.add_argument("--max-pitch-deg", type=float, default=HERBST_PITCH_MAX_RAD / DEG,
+    p.add_argument("--max-pitch-deg", type=float, default=HERBST_PITCH_MAX_DEG,
                    help="herbst: |theta| bound throughout, deg (30: a turn; up to 85, the Euler "
                    "angles' limit, where the least time is a dive through the vertical)")
     p.add_argument("--coarse", type=int, default=1, metavar="K",
