@@ -1052,9 +1052,9 @@ def _f(v: float | None, fmt: str = ".2f") -> str:
 
 
 def _controller_cell(controller: str, target_deg: float, vt_fps: float, alt_ft: float,
-                     out_dir: Path, bound: dict) -> str:
+                     out_dir: Path, bound: dict) -> tuple[str, Path | None]:
     """Fly ``viper run pullup --target-deg X --controller C`` at the condition: "tr / ts (tr
-    ratio to the bound)" from its log, or why it has none."""
+    ratio to the bound)" from its log, or why it has none; and the log."""
     from harness.log import read_run
     from harness.metrics import run_metrics
     from harness.report import ratios_to_bound
@@ -1063,11 +1063,11 @@ def _controller_cell(controller: str, target_deg: float, vt_fps: float, alt_ft: 
         log = fly("pullup", controller, out_dir / f"pullup-{controller}-"
                   f"{_tag(target_deg, vt_fps, alt_ft)}.mcap", vt_fps, alt_ft, target_deg)
     except (RuntimeError, ValueError) as e:  # aborted, or refused at this condition
-        return f"- ({str(e).split(':')[0]})"
+        return f"- ({str(e).split(':')[0]})", None
     m = run_metrics(read_run(log))
     a = m["alpha"]
     ratio = ratios_to_bound(m, bound).get("alpha", {}).get("rise_time_s", {}).get("ratio")
-    return f"{_f(a['rise_time_s'])} / {_f(a['settling_time_s'])} ({_f(ratio, '.1f')}x)"
+    return f"{_f(a['rise_time_s'])} / {_f(a['settling_time_s'])} ({_f(ratio, '.1f')}x)", log
 
 
 def bound_table(out_dir: Path, intervals: dict | None = None, log=print,
@@ -1075,7 +1075,7 @@ def bound_table(out_dir: Path, intervals: dict | None = None, log=print,
     """The README's table: the pull-up bounds at each condition and target beside our
     controllers flown there (tr / ts and tr as a ratio to the bound), the Herbst bound, the
     dissertation's Table 7.1. Every number from a solve or a flight of this call; returns the
-    markdown."""
+    markdown. Each bound's plot (beside its JSON) overlays the controllers' flights."""
     ctl = " | ".join(f"{c.upper()} tr / ts (s)" for c in controllers)
     lines = [f"| condition | target (deg) | bound tr 10-90 % (s) | bound ts 2 % (s) | bound "
              f"to band (s) | {ctl} | replay alpha error 1st s / all (deg) |",
@@ -1084,7 +1084,10 @@ def bound_table(out_dir: Path, intervals: dict | None = None, log=print,
     for vt, alt in TABLE_CONDITIONS:
         for target in TABLE_TARGETS:
             res, _ = pullup_bound(target, vt, alt, out_dir, intervals, log=log)
-            cells = [_controller_cell(c, target, vt, alt, out_dir, res) for c in controllers]
+            flown = [_controller_cell(c, target, vt, alt, out_dir, res) for c in controllers]
+            cells = [cell for cell, _ in flown]
+            plot_bound(res, [log for _, log in flown if log is not None],
+                       Path(res["json"]).with_suffix(".png"))
             lines.append(f"| {vt:g} ft/s, {alt:g} ft | {target:g} | {res['rise_time_s']:.2f} | "
                          f"{res['settling_time_s']:.2f} | {res['time_to_band_s']:.2f} | "
                          + " | ".join(cells)
@@ -1106,6 +1109,7 @@ def bound_table(out_dir: Path, intervals: dict | None = None, log=print,
               "|", "|---" * 7 + "|"]
     for pitch in (HERBST_PITCH_MAX_DEG, THETA_MAX_RAD / DEG):
         h, _ = herbst_bound(vt, alt, out_dir, pitch_max_deg=pitch, log=log)
+        plot_bound(h, [Path(h["guess_log"])], Path(h["json"]).with_suffix(".png"))
         lqr = h["lqr_reversal_time_s"]
         lines.append(
             f"| abs(theta) <= {pitch:g} deg throughout"
