@@ -100,17 +100,23 @@ def test_replay_on_jsbsim_follows_the_model_and_keeps_its_rate_limiter_idle(boun
     assert run_metrics(run)["limit_violations"]["count"] == 0
 
 
-def test_a_controller_never_rises_or_settles_faster_than_the_bound(bound, lqr_log):
+@pytest.mark.parametrize("controller", ["lqr", "nmpc"])
+def test_a_controller_never_rises_or_settles_faster_than_the_bound(bound, lqr_log, controller,
+                                                                   tmp_path):
+    """The LQR and the fastest controller here (the NMPC: 40 deg in tr 0.87 s) on the same
+    pull-up, flown through the bridge with full sensors, as `viper run` does."""
     result, _ = bound
-    log = lqr_log
-    m = run_metrics(read_run(log))["alpha"]
+    log = lqr_log if controller == "lqr" else B.fly(
+        "pullup", controller, tmp_path / f"{controller}.mcap", VT_FPS, ALT_FT, TARGET_DEG)
+    metrics = run_metrics(read_run(log))
+    m = metrics["alpha"]
     assert m["rise_time_s"] >= result["rise_time_s"], (
-        f"the LQR rose in {m['rise_time_s']:.3f} s, below the bound's "
+        f"the {controller} rose in {m['rise_time_s']:.3f} s, below the bound's "
         f"{result['rise_time_s']:.3f} s: the bound is wrong")
     assert m["settling_time_s"] >= result["settling_time_s"], (
-        f"the LQR settled in {m['settling_time_s']:.3f} s, below the bound's "
+        f"the {controller} settled in {m['settling_time_s']:.3f} s, below the bound's "
         f"{result['settling_time_s']:.3f} s: the bound is wrong")
-    r = ratios_to_bound(run_metrics(read_run(log)), result)["alpha"]
+    r = ratios_to_bound(metrics, result)["alpha"]
     assert r["rise_time_s"]["ratio"] == pytest.approx(m["rise_time_s"] / result["rise_time_s"])
 
 
