@@ -52,10 +52,11 @@ so each number bounds that metric (not a property of one trajectory):
   it (q = gamma_dot), so body q = 0 is not a hold of alpha; q_dot = 0 and alpha_dot = 0 are.
   A terminal equilibrium alone would let the optimum pass through the band on its way out; a
   hold alone would let it drift across the band within the hold.
-* **rise** (10-90 %): to the 10 % level (alpha below it), from there to 90 % (below it: first
-  crossings), a free recovery (at most ``RECOVER_MAX_S``), the same hold; least time of the
-  second phase.
-* **time to band**: least time to the band's near edge (first entry), recovery, the same hold.
+* **rise** (10-90 %): to the 10 % level (alpha below it, a free phase of at most
+  ``RECOVER_MAX_S`` that may not gain airspeed), from there to 90 % (below it: first
+  crossings); least time of the second phase. Nothing after the 90 % crossing is asked: a
+  rise time does not depend on it, so any controller's is at least this.
+* **time to band**: least time to the band's near edge (first entry), likewise.
 
 Free phases the objective does not time weigh 1e-3 per second (so they are not degenerate);
 that can lengthen the timed phase only by 1e-3 of the time it saves them.
@@ -103,7 +104,7 @@ THETA_MAX_RAD = 85.0 * DEG
 VT_MIN_FPS = 150.0
 #: Weight (per s) on the free phases the objective does not time.
 UNTIMED_WEIGHT = 1e-3
-#: Longest recovery after the timed phase of the rise and band problems (s).
+#: Longest free lead-in of the rise problem (to the 10 % level), s.
 RECOVER_MAX_S = 3.0
 #: Scale of each augmented state (order one in IPOPT's variables).
 X_SCALE = np.array([100.0, 1, 1, 1, 1, 1, 1, 1, 1, 1000.0, 100.0, 1, 1, 1])
@@ -148,7 +149,6 @@ class Problem:
     n_sub: int = 2
     throttle: float = MILITARY  # held there (module docstring)
     symmetric: bool = False  # aileron and rudder held at zero (a wings-level maneuver)
-    smooth: float = 0.0  # weight on the surfaces' mean squared rate (share of the limit)
     #: alpha's upper bound everywhere (rad): the tables' end unless a problem says otherwise
     alpha_max_rad: float = ALPHA_TABLE_RAD[1]
 
@@ -388,9 +388,6 @@ def solve(problem: Problem, guess: Guess, verbose: bool = False, max_iter: int =
     cost = sum(d * (1.0 if p.timed else UNTIMED_WEIGHT)
                for d, p in zip(durations, phases, strict=True) if p.duration_s is None)
 
-    if problem.smooth:
-        vn = v / ca.repmat(ca.DM(act.RATE_RAD_S), 1, n)
-        cost = cost + problem.smooth * ca.sumsqr(vn) / (act.N_ACT * n)
     w_lo = np.r_[problem.throttle, -act.RATE_RAD_S]
     w_hi = np.r_[problem.throttle, act.RATE_RAD_S]
     if problem.symmetric:
@@ -521,8 +518,8 @@ def alpha_error(sol: Solution, log_path: Path) -> dict[str, float]:
 
 #: The pull-up problems: the metric each one minimises.
 PULLUP_KINDS = ("settle", "rise", "band")
-#: Intervals per phase (settle: capture, hold; rise: to 10 %, 10-90 %, recover, hold; band:
-#: reach, recover, hold). ``--coarse`` divides them.
+#: Intervals per phase (settle: capture, hold; rise: to 10 %, 10-90 %; band: reach).
+#: ``--coarse`` divides them.
 PULLUP_N = {"settle": (40, 20), "rise": (12, 24), "band": (36,)}
 #: The problems' band is this share of the metric's: alpha between nodes may bulge past a
 #: node's bound, which the metric would count (measured with 0.98: 0.012 deg past the band
