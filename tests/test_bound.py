@@ -1,6 +1,7 @@
-"""The physical limit (harness/studies/bound.py): a coarse least-time pull-up, solved with
-IPOPT on the CasADi F-16, checked against the plant's actuator limits, an independent
-integrator, its open-loop replay on JSBSim (read back from the MCAP log) and the LQR."""
+"""The physical limit (harness/studies/bound.py, bound_ocp.py): a coarse least-time pull-up,
+solved with IPOPT on the CasADi F-16, checked against the plant's actuator limits, an
+independent integrator, its open-loop replay on JSBSim (read back from the MCAP log), the LQR
+and the NMPC flown on it, and the command line."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from harness.log import read_run
 from harness.metrics import run_metrics
 from harness.report import ratios_to_bound
 from harness.studies import bound as B
+from harness.studies import bound_ocp as ocp
 
 TARGET_DEG, VT_FPS, ALT_FT = 30.0, 500.0, 15000.0
 #: Coarse grids (the full ones are in bound.PULLUP_N) and a 0.5 s hold: ~10 s for all three.
@@ -60,7 +62,7 @@ def test_every_problem_converges_and_the_json_says_what_it_found(bound):
 def test_optimum_keeps_every_actuator_limit_and_the_dynamics(bound):
     _, sols = bound
     for kind, sol in sols.items():
-        c = B.constraint_check(sol)
+        c = ocp.constraint_check(sol)
         # IPOPT's tolerance is 1e-8; 1e-6 rad is 6e-5 deg.
         assert c["rate_excess_rad_s"] <= 1e-6, kind
         assert c["command_excess_rad"] <= 1e-6, kind
@@ -70,13 +72,13 @@ def test_optimum_keeps_every_actuator_limit_and_the_dynamics(bound):
         # transcription's two steps per interval of up to 100 ms): within 5e-4 in scaled units
         # (rad, rad/s, 100 ft/s, 1000 ft), i.e. 0.03 deg of alpha (measured 4e-5 .. 8e-5), and
         # the engine within 0.5 % Pa (measured 0.09 %).
-        res = B.dynamics_residual(sol)
+        res = ocp.dynamics_residual(sol)
         assert res["airframe_scaled"] < 5e-4 and res["pa_pct"] < 0.5, (kind, res)
 
 
 def test_elevator_is_bang_bang_where_the_capture_is_timed(bound):
     _, sols = bound
-    c = B.constraint_check(sols["settle"])
+    c = ocp.constraint_check(sols["settle"])
     # A least-time capture drives the elevator at its rate limit or holds it on a stop
     # nearly throughout (measured 0.875 on this grid, 0.93 on the full one).
     assert c["elevator_on_limit_share"] >= 0.75, c
@@ -146,7 +148,7 @@ def test_ratios_to_bound_warns_when_the_targets_differ():
 def test_rounded_table_corners_equal_the_tables_away_from_them():
     d = aero.parse_aero()
     exact = aero.build_table_function(d)
-    smooth = aero.build_smooth_table_function(d, B.TABLE_CORNER)
+    smooth = aero.build_smooth_table_function(d, ocp.TABLE_CORNER)
     names = [t.name for t in d.tables]
     # Each table mid-cell in each of its arguments (2.5 deg past an alpha breakpoint, ...):
     # the rounding (over 2 % of a cell) does not reach there, the values are the tables'.
