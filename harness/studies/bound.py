@@ -559,7 +559,7 @@ def _step_time(run) -> float:
 
 def plot_bound(result: dict, compare: list[Path], path: Path) -> Path:
     """The optimum (model, at its nodes), its JSBSim replay and each compared run (aligned at
-    its own step), in degrees, as a PNG."""
+    its own alpha step; a Herbst at its roll-in, 1 s), in degrees, as a PNG."""
     from harness.log import read_run
     from harness.plots import pyplot, save_figure
 
@@ -584,7 +584,8 @@ def plot_bound(result: dict, compare: list[Path], path: Path) -> Path:
         ax.grid(True, alpha=0.3)
     for name, log, t0, color in runs:
         run = read_run(log)
-        t0 = _step_time(run) if t0 is None else t0
+        if t0 is None:  # the Herbst's roll-in starts at 1 s, before its alpha reference moves
+            t0 = REPLAY_START_S if herbst else _step_time(run)
         t = run.plant["t_s"] - t0
         keep = (t >= -0.2) & (t <= t_end + 1.5)
         for ax, (key, _) in zip(axes, rows, strict=True):
