@@ -196,3 +196,18 @@ def test_bound_cli_writes_the_json_and_the_plot_with_a_flown_run(lqr_log, tmp_pa
     assert 0.4 < data["rise_time_s"] < 0.7 and data["converged"], data["problems"]
     assert (out / "bound-pullup-30deg-500fps-15000ft.png").stat().st_size > 10_000
     assert read_run(data["replay"]["log"]).metadata["run"]["controller"] == "replay"
+
+
+def test_replay_controller_refuses_a_missing_or_malformed_series(tmp_path, capsys):
+    out = tmp_path / "never.mcap"
+    for argv, said in (
+            ([], "needs options t_s"),
+            (["--option", "t_s=[0, 0.1]", "--option", "u=[[0.5, 0, 0]]"], "allowed: n+1 times"),
+            (["--option", "t_s=[0, 0.1]", "--option", "u=[[0.5, 0, 0, 0]]",
+              "--option", "start_s=-1"], "start_s = -1"),
+            (["--plant", "pitch"], "no design model for plant 'pitch'")):
+        man = ["pitch-step"] if "pitch" in argv else ["pullup"]
+        assert main(["run", *man, "--controller", "replay", *argv, "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert said in err and "\n" not in err, err
+    assert not out.exists()
