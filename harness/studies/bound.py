@@ -459,22 +459,12 @@ def pullup_bound(target_deg: float, vt_fps: float, alt_ft: float, out_dir: Path,
         "final_time_s": best.final_time_s,
         "converged": all(s.stats["success"] for s in sols.values()),
         "optimum": pullup_metrics(best, spec),
-        "max_alpha_error_first_s_deg": err["max_alpha_error_first_s_deg"],
-        "max_alpha_error_deg": err["max_alpha_error_deg"],
-        "replay": {"log": str(replay_log), "plant_rate_hz": REPLAY_RATE_HZ,
-                   "start_s": REPLAY_START_S, **err,
-                   "jsbsim_metrics": {k: flown[k] for k in ("rise_time_s", "settling_time_s",
-                                                            "overshoot_pct")}},
-        "problems": {k: _solver_record(s) for k, s in sols.items()},
-        "dynamics_residual": dynamics_residual(best),
-        "guess_log": str(guess_log),
-        "model": _model_record(),
-        "history": _history(best),
+        **_record(best, sols, err, replay_log, guess_log),
     }
-    path = out_dir / f"bound-pullup-{tag}.json"
-    path.write_text(json.dumps(result, indent=1))
-    result["json"] = str(path)
-    return result, sols
+    result["replay"]["jsbsim_metrics"] = {k: flown[k] for k in ("rise_time_s",
+                                                                 "settling_time_s",
+                                                                 "overshoot_pct")}
+    return _write(result, out_dir / f"bound-pullup-{tag}.json"), sols
 
 
 def herbst_bound(vt_fps: float, alt_ft: float, out_dir: Path, n: int = HERBST_N,
@@ -521,20 +511,32 @@ def herbst_bound(vt_fps: float, alt_ft: float, out_dir: Path, n: int = HERBST_N,
         "pitch_range_deg": [float(x[:, S.THETA].min() / DEG), float(x[:, S.THETA].max() / DEG)],
         "min_vt_fps": float(x[:, S.VT].min()),
         "altitude_change_ft": float(x[-1, S.H] - x[0, S.H]),
+        **_record(sol, {"reversal": sol}, err, replay_log, guess_log),
+    }
+    return _write(result, out_dir / f"bound-herbst-{tag}.json"), sol
+
+
+def _record(sol: Solution, sols: dict[str, Solution], err: dict[str, float], replay_log: Path,
+            guess_log: Path) -> dict:
+    """A result's common part: the replay's alpha error, every problem's solver record, the
+    headline optimum's dynamics check and node histories, the model."""
+    return {
         "max_alpha_error_first_s_deg": err["max_alpha_error_first_s_deg"],
         "max_alpha_error_deg": err["max_alpha_error_deg"],
         "replay": {"log": str(replay_log), "plant_rate_hz": REPLAY_RATE_HZ,
                    "start_s": REPLAY_START_S, **err},
-        "problems": {"reversal": _solver_record(sol)},
+        "problems": {k: _solver_record(s) for k, s in sols.items()},
         "dynamics_residual": dynamics_residual(sol),
         "guess_log": str(guess_log),
         "model": _model_record(),
         "history": _history(sol),
     }
-    path = out_dir / f"bound-herbst-{tag}.json"
+
+
+def _write(result: dict, path: Path) -> dict:
+    """Write ``result`` as JSON to ``path``; the result with its ``json`` path."""
     path.write_text(json.dumps(result, indent=1))
-    result["json"] = str(path)
-    return result, sol
+    return {**result, "json": str(path)}
 
 
 def _model_record() -> dict:
