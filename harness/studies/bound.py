@@ -780,6 +780,9 @@ def cmd_bound(a: argparse.Namespace) -> int:
               f"{res['reversal_time_s']:.3f} s (alpha up to {res['max_alpha_deg']:.1f} deg, "
               f"pitch {res['pitch_range_deg'][0]:.0f} .. {res['pitch_range_deg'][1]:.0f} deg)"
               + ("" if res["converged"] else "  (not converged: see the JSON)"))
+        lqr = res["lqr_reversal_time_s"]
+        print("  the LQR's flight (the guess) " + ("never meets the same end" if lqr is None
+                                                   else f"meets the same end at {lqr:.2f} s"))
     print(f"  replayed on JSBSim: max alpha error {res['max_alpha_error_first_s_deg']:.3f} deg "
           f"over the first second, {res['max_alpha_error_deg']:.3f} deg over "
           f"{res['final_time_s']:.2f} s ({res['replay']['log']})")
