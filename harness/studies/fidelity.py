@@ -54,40 +54,52 @@ class Flight:
 
 
 def fly_plant(conditions=((500.0, 20000.0), (700.0, 10000.0), (400.0, 5000.0),
-                          (850.0, 30000.0)), t_s: float = 6.0, dt_s: float = 0.01,
-              seed: int = 0) -> list[Flight]:
+                          (850.0, 30000.0)), t_s: float = 6.0, seed: int = 0,
+              out: str | Path | None = None, progress: bool = False) -> list[Flight]:
     """Fly the JSBSim plant from trims with random multi-step inputs on all four controls.
 
-    Starts of predictions within the first 0.5 s see JSBSim's post-trim engine jump (on the
-    first step after a trim its turbine sets N2 straight to the throttle's value), so the
-    inputs stay at the trim there.
+    One campaign of open-loop runs (the ``replay`` controller, ``truth`` sensors, the bridge
+    at 100 Hz): every flight is a logged run in ``out/runs`` (a temporary folder when ``out``
+    is None), and a rerun into the same ``out`` flies nothing twice. A new random step every
+    0.5 s, alternating in sign (doublets); the first 0.5 s at the trim: predictions starting
+    there would see JSBSim's post-trim engine jump (on its first step after a trim the turbine
+    sets N2 straight to the throttle's value).
     """
+    import tempfile
+
     from aircraft.jsbsim_plant import make_plant
-    from aircraft.plant import SurfaceLimits, Wind
+    from harness.bridge import RunConfig
+    from harness.campaign import run_campaign
 
     rng = np.random.default_rng(seed)
-    plant = make_plant(dt_s)
-    flights = []
-    n = round(t_s / dt_s)
+    amp = np.array([0.15, 1.5 * DEG, 3.0 * DEG, 3.0 * DEG])
+    nodes = np.arange(round(t_s / 0.5) + 1) * 0.5
+    plant = make_plant(0.01)
+    configs, labels = [], []
     for vt, h in conditions:
-        trim = plant.trim(vt, h)
-        st = plant.reset(trim, Wind(), seed=0)
-        xs, ss, ts = [st.x], [st.surfaces], [st.t_s]
-        u = trim.u.copy()
-        amp = np.array([0.15, 1.5 * DEG, 3.0 * DEG, 3.0 * DEG])
-        sign = 1.0
-        for k in range(n):
-            # a new random step every 0.5 s, alternating in sign (doublets); the first 0.5 s at
-            # the trim (JSBSim's engine jumps N2 to the throttle on its first step after trim)
-            if k % 50 == 0 and k > 0:
-                sign = -sign
-                u = trim.u + amp * sign * rng.uniform(0.3, 1.0, 4)
-                u[U.THROTTLE] = np.clip(u[U.THROTTLE], 0.0, 1.0)
-            st = plant.step(u, SurfaceLimits())
-            xs.append(st.x)
-            ss.append(st.surfaces)
-            ts.append(st.t_s)
-        flights.append(Flight(np.array(ts), np.array(xs), np.array(ss), f"vt{vt:g}_h{h:g}"))
+        u_trim = plant.trim(vt, h).u  # the run trims the same: the doublets are about it
+        u, sign = [u_trim.copy()], 1.0
+        for _ in nodes[2:]:
+            sign = -sign
+            uk = u_trim + amp * sign * rng.uniform(0.3, 1.0, 4)
+            uk[U.THROTTLE] = np.clip(uk[U.THROTTLE], 0.0, 1.0)
+            u.append(uk)
+        configs.append(RunConfig(
+            maneuver="hold", controller="replay", sensors="truth", vt_fps=vt, alt_ft=h,
+            duration_s=float(nodes[-1]), controller_options={
+                "t_s": nodes.tolist(), "u": np.array(u).tolist(), "start_s": 0.0}))
+        labels.append(f"vt{vt:g}_h{h:g}")
+    with tempfile.TemporaryDirectory() as tmp:
+        res = run_campaign(configs, backend="inline", out=out or tmp, progress=progress,
+                           name="fidelity-flights")
+        flights = []
+        for i, label in enumerate(labels):
+            log = res.data(i)
+            if log is None:
+                raise RuntimeError(f"fidelity flight {label} failed: {res.rows[i].get('reason')}")
+            flights.append(Flight(np.asarray(log.plant["t_s"], float),
+                                  np.asarray(log.plant["x"], float),
+                                  np.asarray(log.plant["surfaces"], float), label))
     return flights
 
 
@@ -263,8 +275,11 @@ def flight_error_plot(res: dict, out_dir: Path) -> Path:
 
 def fidelity_report(artefact: str | Path = export.DEFAULT_ARTEFACT, logs: list | tuple = (),
                     seed: int = 12345, n_points: int = 20000, prediction: bool = True,
-                    plots_dir: str | Path | None = None) -> dict:
-    """Every fidelity number of a surrogate artefact, with pass/fail against the targets."""
+                    plots_dir: str | Path | None = None,
+                    flights_dir: str | Path | None = None) -> dict:
+    """Every fidelity number of a surrogate artefact, with pass/fail against the targets.
+    ``flights_dir``: where the prediction check's JSBSim flights are logged (a campaign:
+    rerun, it flies nothing twice); None, a temporary folder."""
     from aircraft.model import build_model, parse_mass
 
     d = aero.parse_aero()
@@ -290,7 +305,7 @@ def fidelity_report(artefact: str | Path = export.DEFAULT_ARTEFACT, logs: list |
         r.pop("t_s")
         rep["logs"].append(r)
     if prediction:
-        flights = fly_plant(t_s=4.0)
+        flights = fly_plant(t_s=4.0, out=flights_dir, progress=True)
         m_nn = build_model(tables_fn=export.surrogate_tables_function(d, s))
         m_tab = build_model()
         rep["prediction_tables"] = prediction_errors(m_tab, flights)
@@ -346,11 +361,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=12345, help="seed of the uniform points")
     ap.add_argument("--points", type=int, default=20000,
                     help="uniform random points per table (the other samplings are fixed)")
+    ap.add_argument("--flights", type=Path, default=Path("logs/fidelity"),
+                    help="folder of the prediction check's JSBSim flights (a campaign: their "
+                    "logs and results; a rerun flies nothing twice)")
     ap.add_argument("--no-prediction", action="store_true",
                     help="skip the open-loop prediction check (flies JSBSim; the slow part)")
     a = ap.parse_args(argv)
+    if not a.no_prediction:
+        from harness.outputs import check_folder
+
+        check_folder(a.flights, "fidelity --flights folder")
     rep = fidelity_report(a.artefact, a.log, seed=a.seed, n_points=a.points,
-                          prediction=not a.no_prediction, plots_dir=a.plots)
+                          prediction=not a.no_prediction, plots_dir=a.plots,
+                          flights_dir=a.flights)
     if a.json:
         print(json.dumps(rep, indent=1, default=float))
     else:
