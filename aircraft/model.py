@@ -39,7 +39,6 @@ engine angular momentum (JSBSim's turbine has none either).
 
 from __future__ import annotations
 
-import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -183,17 +182,6 @@ def atmosphere(h_ft):
 
     Layers below 71 km geopotential; the controller envelope lives in the first two.
     """
-    if isinstance(h_ft, float | int):  # one altitude (the NMPC's envelope check each step)
-        hg = h_ft * EARTH_RADIUS_FT / (EARTH_RADIUS_FT + h_ft)
-        hb, tb, lapse, pb = _LAYER_TABLE[0]
-        for layer in _LAYER_TABLE[1:]:
-            if hg < layer[0]:
-                break
-            hb, tb, lapse, pb = layer
-        T = tb + lapse * (hg - hb)
-        P = (pb * math.exp(-G0_FPS2 * (hg - hb) / (_R_ENG * tb)) if lapse == 0.0
-             else pb * (T / tb) ** (-G0_FPS2 / (_R_ENG * lapse)))
-        return T, P, P / (_R_ENG * T), math.sqrt(_GAMMA * _R_ENG * T)
     if not isinstance(h_ft, ca.SX | ca.MX):  # numpy: each altitude's layer looked up
         hg = np.asarray(h_ft, float) * EARTH_RADIUS_FT / (EARTH_RADIUS_FT + np.asarray(h_ft, float))
         hb, tb, lapse, pb = (_LAYERS[:, j] for j in range(4))

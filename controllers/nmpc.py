@@ -165,26 +165,29 @@ EFFECTIVENESS = (0.8, 1.0, 1.2)
 P3 = (0.25, 0.5, 0.25)
 
 
-def _preset(n: int) -> list[Scenario]:
-    if n == 1:
-        return [Scenario((1.0, 1.0, 1.0), {}, 1.0)]
-    if n == 3:  # weak surfaces with the error that needs them most, nominal, strong
-        return [Scenario((e,) * 3, {c: s * v for c, v in AERO_ERROR.items()}, p)
-                for e, s, p in zip(EFFECTIVENESS, (-1.0, 0.0, 1.0), P3, strict=True)]
-    if n == 9:  # every effectiveness with every aerodynamic error
-        return [Scenario((e,) * 3, {c: s * v for c, v in AERO_ERROR.items()}, pe * ps)
-                for e, pe in zip(EFFECTIVENESS, P3, strict=True)
-                for s, ps in zip((-1.0, 0.0, 1.0), P3, strict=True)]
-    raise ValueError(f"nmpc scenarios = {n}; allowed presets: 1, 3, 9 (or a list)")
+def _error(sign: float) -> dict[str, float]:
+    return {c: sign * v for c, v in AERO_ERROR.items()}
 
 
-SCENARIO_SETS = {n: _preset(n) for n in (1, 3, 9)}
+#: The preset scenario sets by size: the model as it is; weak surfaces with the error that
+#: needs them most, nominal, strong; every effectiveness with every aerodynamic error.
+SCENARIO_SETS: dict[int, list[Scenario]] = {
+    1: [Scenario((1.0, 1.0, 1.0), {}, 1.0)],
+    3: [Scenario((e,) * 3, _error(s), p)
+        for e, s, p in zip(EFFECTIVENESS, (-1.0, 0.0, 1.0), P3, strict=True)],
+    9: [Scenario((e,) * 3, _error(s), pe * ps)
+        for e, pe in zip(EFFECTIVENESS, P3, strict=True)
+        for s, ps in zip((-1.0, 0.0, 1.0), P3, strict=True)],
+}
 
 
 def scenario_set(spec: int | list, channels: tuple[str, ...]) -> list[Scenario]:
     """The scenarios an option names: a preset size or explicit dicts."""
     if isinstance(spec, int) and not isinstance(spec, bool):
-        out = _preset(spec)
+        if spec not in SCENARIO_SETS:
+            raise ValueError(f"nmpc scenarios = {spec}; allowed presets: "
+                             f"{', '.join(map(str, SCENARIO_SETS))} (or a list)")
+        out = SCENARIO_SETS[spec]
     elif isinstance(spec, list | tuple) and spec:
         out = []
         for i, d in enumerate(spec):

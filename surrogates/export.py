@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import functools
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -37,6 +36,7 @@ import casadi as ca
 import numpy as np
 
 from aircraft.aero import AERO_IN, PROPERTY_TO_INPUT, AeroDefinition
+from aircraft.states import S, U
 from surrogates import dataset
 
 DEFAULT_ARTEFACT = Path(__file__).with_name("f16_aero.npz")
@@ -254,14 +254,15 @@ def outside_envelope(point: np.ndarray, surfaces: np.ndarray | None = None,
     """
     s = s if s is not None else _default_surrogate()
     p = np.asarray(point, dtype=float).ravel()
-    if len(p) != len(s.args) and surfaces is not None and _surely_inside(p, surfaces, s):
-        return []
     if len(p) != len(s.args):
         if surfaces is None:
             raise ValueError(f"a state ({len(p)} values) needs the surfaces too, or pass the "
                              f"{len(s.args)} table arguments {s.args}")
+        surfaces = np.asarray(surfaces, dtype=float).ravel()
+        if _surely_inside(p, surfaces, s):
+            return []
         d = d if d is not None else _default_definition()
-        p = table_args(d, p, np.asarray(surfaces, dtype=float).ravel())
+        p = table_args(d, p[None, :], surfaces[None, :])[0]
     out = []
     for a, (lo, hi) in s.envelope().items():
         v = float(p[s.args.index(a)])
@@ -282,8 +283,6 @@ def _surely_inside(x: np.ndarray, surfaces: np.ndarray, s: Surrogate) -> bool:
     beta, elevator; Mach bounded by the least speed of sound; h/b > 0 well above the ground),
     without the atmosphere: the common case, checked in a few microseconds every NMPC step.
     False means "compute it", not "outside"."""
-    from aircraft.states import S, U
-
     env = s.envelope()
     for arg, v in (("aero/alpha-rad", x[S.ALPHA]), ("aero/beta-rad", x[S.BETA]),
                    ("fcs/elevator-pos-rad", surfaces[U.ELEVATOR])):
@@ -317,55 +316,36 @@ def aero_inputs(d: AeroDefinition, x: np.ndarray, surfaces: np.ndarray,
     """The aero state vector (n, len(names)) of states (n, 11) and surface positions (n, 4),
     with the viper plant's fixed surfaces (leading-edge flap, flaperon, speed brake, gear all
     0); ``names`` out of :data:`aircraft.aero.AERO_IN` (all by default), each computed only
-    when asked for. One state (11,) and its surfaces (4,) give one vector, in plain floats
-    (the NMPC checks its envelope every step)."""
+    when asked for."""
     from aircraft.model import atmosphere
-    from aircraft.states import S, U
 
-    x = np.asarray(x, dtype=float)
-    surfaces = np.asarray(surfaces, dtype=float)
-    one = x.ndim == 1
-    if one:
-        def col(i):
-            return float(x[i])
+    x = np.atleast_2d(np.asarray(x, dtype=float))
+    surfaces = np.atleast_2d(np.asarray(surfaces, dtype=float))
+    zero = np.zeros(len(x))
 
-        def srf(i):
-            return float(surfaces[i])
-        zero, sin, cos = 0.0, math.sin, math.cos
-    else:
-        x, surfaces = np.atleast_2d(x), np.atleast_2d(surfaces)
-
-        def col(i):
-            return x[:, i]
-
-        def srf(i):
-            return surfaces[:, i]
-        zero, sin, cos = np.zeros(len(x)), np.sin, np.cos
-
-    def h_b_mac():
+    def h_b_mac() -> np.ndarray:
         rp = _aero_rp_body_ft(d.xml_path)
-        phi, th = col(S.PHI), col(S.THETA)
-        z_rp = -sin(th) * rp[0] + sin(phi) * cos(th) * rp[1] + cos(phi) * cos(th) * rp[2]
-        return (col(S.H) - z_rp) / d.wingspan_ft
+        phi, th = x[:, S.PHI], x[:, S.THETA]
+        z_rp = (-np.sin(th) * rp[0] + np.sin(phi) * np.cos(th) * rp[1]
+                + np.cos(phi) * np.cos(th) * rp[2])
+        return (x[:, S.H] - z_rp) / d.wingspan_ft
 
     vals = {
-        "vt_fps": lambda: col(S.VT), "alpha_rad": lambda: col(S.ALPHA),
-        "beta_rad": lambda: col(S.BETA), "p_rps": lambda: col(S.P),
-        "q_rps": lambda: col(S.Q), "r_rps": lambda: col(S.R),
-        "elevator_rad": lambda: srf(U.ELEVATOR), "aileron_rad": lambda: srf(U.AILERON),
-        "rudder_rad": lambda: srf(U.RUDDER), "lef_rad": lambda: zero,
+        "vt_fps": lambda: x[:, S.VT], "alpha_rad": lambda: x[:, S.ALPHA],
+        "beta_rad": lambda: x[:, S.BETA], "p_rps": lambda: x[:, S.P],
+        "q_rps": lambda: x[:, S.Q], "r_rps": lambda: x[:, S.R],
+        "elevator_rad": lambda: surfaces[:, U.ELEVATOR],
+        "aileron_rad": lambda: surfaces[:, U.AILERON],
+        "rudder_rad": lambda: surfaces[:, U.RUDDER], "lef_rad": lambda: zero,
         "flaperon_mix_rad": lambda: zero, "speedbrake_rad": lambda: zero,
         "gear_norm": lambda: zero,
-        "mach": lambda: col(S.VT) / atmosphere(col(S.H))[3],
-        "qbar_psf": lambda: 0.5 * atmosphere(col(S.H))[2] * col(S.VT) ** 2,
+        "mach": lambda: x[:, S.VT] / atmosphere(x[:, S.H])[3],
+        "qbar_psf": lambda: 0.5 * atmosphere(x[:, S.H])[2] * x[:, S.VT] ** 2,
         "h_b_mac": h_b_mac,
     }
-    if one:
-        return np.array([float(vals[n]()) for n in names])
     return np.stack([np.asarray(vals[n](), dtype=float) for n in names], axis=1)
 
 
 def table_args(d: AeroDefinition, x: np.ndarray, surfaces: np.ndarray) -> np.ndarray:
-    """The table arguments (n, len(d.table_args)) of states and surface positions (or one
-    vector of one state, as :func:`aero_inputs`)."""
+    """The table arguments (n, len(d.table_args)) of states and surface positions."""
     return aero_inputs(d, x, surfaces, tuple(PROPERTY_TO_INPUT[a] for a in d.table_args))

@@ -194,6 +194,10 @@ class CampaignResult:
         path = self.log(i)
         return None if path is None else read_run(path)
 
+    def rows_and_data(self) -> list[tuple[dict[str, Any], Any]]:
+        """(result row, log read back or None) of every run, in the campaign's order."""
+        return [(row, self.data(i)) for i, row in enumerate(self.rows)]
+
     def summary(self) -> str:
         finished = [r for r in self.rows if r.get("status") in results.DONE]
         title = self.name if self.name.startswith("campaign") else f"campaign {self.name}"

@@ -63,15 +63,6 @@ def cases(out: Path, controllers=CONTROLLERS, maneuvers=tuple(MANEUVERS), seed: 
     return todo
 
 
-def _fly(configs: list, out: Path, backend: str, workers: int | None) -> list:
-    """Every run as one campaign (logs in ``out/runs``; a rerun flies nothing twice):
-    (result row, log read back) per run, in order."""
-    from harness.campaign import run_campaign
-
-    res = run_campaign(configs, backend=backend, workers=workers, out=out, name="compare")
-    return [(row, res.data(i)) for i, row in enumerate(res.rows)]
-
-
 def row_of(labels: dict, flown: dict, log, bound: dict | None) -> dict:
     from harness.metrics import run_metrics
 
@@ -102,10 +93,14 @@ def row_of(labels: dict, flown: dict, log, bound: dict | None) -> dict:
 def compare(out: Path, controllers=CONTROLLERS, maneuvers=tuple(MANEUVERS),
             bound_json: Path | None = None, plots: bool = True, backend: str = "local",
             workers: int | None = None) -> list[dict]:
+    from harness.campaign import run_campaign
+
     out.mkdir(parents=True, exist_ok=True)
     bound = json.loads(Path(bound_json).read_text()) if bound_json else None
     todo = cases(out, controllers, maneuvers)
-    flown = _fly([c for _, c in todo], out, backend, workers)
+    # one campaign: logs in out/runs, a rerun flies nothing twice
+    flown = run_campaign([c for _, c in todo], backend=backend, workers=workers, out=out,
+                         name="compare").rows_and_data()
     rows = [row_of(lab, row, log, bound) for (lab, _), (row, log) in
             zip(todo, flown, strict=True)]
     fields = ["maneuver", "fault", "controller", "status", "rise_time_s", "settling_time_s",

@@ -45,8 +45,8 @@ def _fly(configs: list, out: Path, name: str, backend: str = "local",
     twice); (its result row, its log read back) per run, in order."""
     from harness.campaign import run_campaign
 
-    res = run_campaign(configs, backend=backend, workers=workers, out=out, name=name)
-    return [(row, res.data(i)) for i, row in enumerate(res.rows)]
+    return run_campaign(configs, backend=backend, workers=workers, out=out,
+                        name=name).rows_and_data()
 
 
 def flight_cases() -> list[tuple[str, object]]:
