@@ -5,6 +5,7 @@ pyarrow; MCAP logs compared message by message (harness.campaign.identity.log_di
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -343,6 +344,17 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _ensure_ray_token(folder: Path) -> None:
+    """Ray 2.61 starts a head only with an authentication token: where this machine has none
+    (no ~/.ray/auth_token, no RAY_AUTH_TOKEN_PATH), one in ``folder`` for this test's head and
+    driver."""
+    if os.environ.get("RAY_AUTH_TOKEN_PATH") or (Path.home() / ".ray" / "auth_token").exists():
+        return
+    token = folder / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    os.environ["RAY_AUTH_TOKEN_PATH"] = str(token)
+
+
 @pytest.fixture(scope="module")
 def ray_address(tmp_path_factory):
     """A Ray cluster on 127.0.0.1: .ci/run's (VIPER_RAY_ADDRESS), else a head started here
@@ -357,6 +369,7 @@ def ray_address(tmp_path_factory):
     # its own temp folder (short: Ray's sockets live there), so the head leaves no
     # /tmp/ray/ray_current_cluster behind for another ray.init() on this machine to find
     temp = Path(tempfile.mkdtemp(prefix="vray", dir="/tmp"))
+    _ensure_ray_token(temp)
     head = subprocess.Popen(
         [ray_cli, "start", "--head", "--block", "--node-ip-address=127.0.0.1",
          f"--port={port}", "--num-cpus=2", "--include-dashboard=false",
