@@ -45,7 +45,6 @@ from aircraft import linear_models as lm  # noqa: E402
 from aircraft.linear_plant import LinearPlant  # noqa: E402
 from aircraft.plant import SurfaceLimits, Wind  # noqa: E402
 from aircraft.states import DEG, S  # noqa: E402
-from controllers.base import ControlInput  # noqa: E402
 from controllers.designs import LinearDesign  # noqa: E402
 from controllers.qp import (  # noqa: E402
     SOLVERS,
@@ -54,6 +53,7 @@ from controllers.qp import (  # noqa: E402
     augment,
     prediction_matrices,
 )
+from core.interfaces import ControlInput  # noqa: E402
 
 TS = 0.02
 Q = np.array([1.0, 0.0, 0.0])

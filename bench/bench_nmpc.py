@@ -47,8 +47,8 @@ if str(REPO) not in sys.path:
 
 from aircraft.plant import SurfaceLimits  # noqa: E402
 from aircraft.sensors import Measurement  # noqa: E402
-from controllers.base import ControlInput  # noqa: E402
 from controllers.nmpc import Nmpc, NmpcOptions  # noqa: E402
+from core.interfaces import ControlInput  # noqa: E402
 from harness.bridge import RunConfig, run  # noqa: E402
 from harness.log import read_run  # noqa: E402
 from harness.progress import progress  # noqa: E402
@@ -123,7 +123,7 @@ def replay(opts: dict, inputs: list[ControlInput], u_trim: np.ndarray, vt: float
 def ukf_steps(meas: list[Measurement], inputs: list[ControlInput], x_trim: np.ndarray,
               aero: str) -> dict:
     from aircraft.sensors import PRESETS
-    from controllers.ukf import DEFAULT_CHANNELS, Ukf
+    from estimators.ukf import DEFAULT_CHANNELS, Ukf
 
     p = PRESETS["full"]
     f = Ukf(0.02, p.measured, p.state_std, x_trim, DEFAULT_CHANNELS["full"], aero)

@@ -1,4 +1,3 @@
-"""Controllers and estimators: the interfaces and the context they are designed from
-(:mod:`controllers.base`), the references they track (:mod:`controllers.reference`), and one
-module per controller or estimator, each with one factory ``make(ctx)``. They are named in
+"""Controllers: one module per controller, each with one factory ``make(ctx)``, on the
+interfaces, references and prediction model of :mod:`core`. They are named in
 :mod:`harness.registry`."""

@@ -35,8 +35,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from controllers.base import ControllerContext
 from controllers.lmpc import make_lmpc
+from core.interfaces import ControllerContext
 
 # --------------------------------------------------------------------------------------------
 # Building and checking blocking matrices

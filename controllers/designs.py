@@ -24,8 +24,8 @@ from aircraft.linear_plant import throttle_to_thrust_lb, thrust_lb_to_throttle
 from aircraft.pitch_plant import PITCH_STATES
 from aircraft.plant import SurfaceLimits, Trim
 from aircraft.states import DEG, U_MAX, U_MIN, S, U
-from controllers.base import ControlInput
 from controllers.qp import INF, MpcLimits
+from core.interfaces import ControlInput
 
 
 @dataclass

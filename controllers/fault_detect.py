@@ -44,7 +44,7 @@ import numpy as np
 
 from aircraft.plant import SurfaceLimits
 from aircraft.states import DEG, U
-from controllers.base import ControlInput
+from core.interfaces import ControlInput
 
 NOMINAL, TIGHT, PROBE = 0, 1, 2
 _STATE_NAMES = {NOMINAL: "nominal", TIGHT: "tight", PROBE: "probe"}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from controllers.base import ControlInput, ControllerContext, Diagnostics
+from core.interfaces import ControlInput, ControllerContext, Diagnostics
 
 
 class Hold:

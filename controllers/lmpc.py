@@ -17,9 +17,9 @@ from aircraft import linear_models as lm
 from aircraft.linearize import PULLUP_ALPHAS_DEG, PULLUP_VT_FRACTIONS
 from aircraft.plant import SurfaceLimits, Trim
 from aircraft.states import DEG, S
-from controllers.base import ControlInput, ControllerContext, Diagnostics
 from controllers.designs import DesignModel, design_for
 from controllers.qp import LinearMpc, MpcSolution, ScheduledMpc
+from core.interfaces import ControlInput, ControllerContext, Diagnostics
 
 
 @dataclass
@@ -55,7 +55,7 @@ class LmpcOptions:
 
 
 class LmpcController:
-    """Linear MPC as a :class:`controllers.base.Controller`.
+    """Linear MPC as a :class:`core.interfaces.Controller`.
 
     Every step: the model state from the estimate (actuator positions from the sensed
     surfaces, else from the controller's own actuator model), the integrator-augmented state

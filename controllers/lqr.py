@@ -63,8 +63,8 @@ import scipy.linalg as sla
 from aircraft.linearize import PULLUP_ALPHAS_DEG, PULLUP_VT_FRACTIONS, linearize, pullup_grid
 from aircraft.plant import Trim
 from aircraft.states import DEG, N_U, U_MAX, U_MIN, S, U
-from controllers.base import ControlInput, ControllerContext, Diagnostics
-from controllers.reference import ReferenceSchedule
+from core.interfaces import ControlInput, ControllerContext, Diagnostics
+from core.reference import ReferenceSchedule
 
 #: Design states (indices into the project state) and integrated outputs.
 DESIGN_STATES = (S.VT, S.ALPHA, S.BETA, S.PHI, S.P, S.Q, S.R, S.PA)
@@ -221,7 +221,7 @@ class _Row:
 
 
 class LQRController:
-    """Gain-scheduled LQR with integral action (:class:`controllers.base.Controller`)."""
+    """Gain-scheduled LQR with integral action (:class:`core.interfaces.Controller`)."""
 
     name = "lqr"
 

@@ -12,8 +12,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from controllers.prediction import N_XI, PredictionModel
 from controllers.rti import QpResult
+from core.prediction import N_XI, PredictionModel
 
 
 class Nlp:

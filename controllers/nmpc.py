@@ -4,7 +4,7 @@ Every control step:
 
 1. the estimate (``x_hat`` and the estimator's disturbance, :attr:`ControlInput.disturbance`)
    becomes the prediction model's initial state ``xi_0 = [z, surface positions]``
-   (:mod:`controllers.prediction`, gravity form);
+   (:mod:`core.prediction`, gravity form);
 2. the offset-free target (:mod:`controllers.target`): the quasi-steady maneuver with which
    the *disturbed* model holds the references;
 3. the last plan, shifted to the new time grid, is linearised at every node (one compiled
@@ -45,18 +45,16 @@ from aircraft import actuators
 from aircraft.plant import SurfaceLimits
 from aircraft.states import DEG, N_G, N_U, N_X, G, S, U, to_gravity_form
 from controllers import target as tgt
-from controllers.base import ControlInput, Diagnostics
-from controllers.codegen import Buffered, compiled
 from controllers.fault_detect import FaultDetector
 from controllers.nlp import Nlp
-from controllers.prediction import N_XI, PredictionModel, build
 from controllers.rti import CondensedQp, Problem, Shape, StructuredQp, scenario_tree
+from core.channels import CHANNELS
+from core.codegen import Buffered, compiled
+from core.interfaces import ControlInput, Diagnostics
+from core.prediction import N_XI, PredictionModel, build
 from surrogates.export import outside_envelope
 
 NZ = N_XI + N_U
-#: Disturbance channels by name (what the estimator reports), in the prediction model's terms.
-CHANNELS: dict[str, G] = {"alpha": G.ALPHA, "beta": G.BETA, "p": G.P, "q": G.Q, "r": G.R,
-                          "vt": G.VT}
 
 
 #: Where the limits the NMPC holds come from: the limits in force as the actuators report them,
@@ -231,7 +229,7 @@ def _rate_rows() -> tuple[np.ndarray, np.ndarray]:
 
 
 class Nmpc:
-    """The controller (:class:`controllers.base.Controller`)."""
+    """The controller (:class:`core.interfaces.Controller`)."""
 
     name = "nmpc"
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from aircraft.states import N_U
-from controllers.base import ControlInput, ControllerContext, Diagnostics
+from core.interfaces import ControlInput, ControllerContext, Diagnostics
 
 #: Time stamps are multiples of the plant step; this keeps a node exactly on a step from
 #: falling into the previous interval by rounding (the log's ZOH uses the same 1 ns).

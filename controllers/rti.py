@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from controllers.codegen import Buffered
+from core.codegen import Buffered
 
 #: HPIPM replaces infinite bounds by this (its default 1e8 ruins its conditioning: measured,
 #: the iteration limit with the right answer); deviations here are O(1) after scaling.

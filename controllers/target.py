@@ -106,7 +106,7 @@ def surface_limits(lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np
 def buffered_f(fn):
     """The prediction model's continuous ``f`` as :func:`solve` calls it: through a buffer
     (numpy in and out, no conversions)."""
-    from controllers.codegen import Buffered
+    from core.codegen import Buffered
 
     b = Buffered(fn)
     z, pos, thr, d = (b.arg(n) for n in ("z", "pos", "throttle", "d"))

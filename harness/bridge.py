@@ -30,8 +30,8 @@ import numpy as np
 
 from aircraft.plant import PlantDiverged, PlantState, SurfaceLimits, Wind
 from aircraft.states import DEG, N_U, STATE_NAMES
-from controllers.base import ControlInput, ControllerContext, Diagnostics
-from controllers.reference import Maneuver, ReferenceSchedule
+from core.interfaces import ControlInput, ControllerContext, Diagnostics
+from core.reference import Maneuver, ReferenceSchedule
 from harness import faults, maneuvers, registry
 from harness.progress import bar
 from harness.topics import CONTROL, EVENTS, PLANT

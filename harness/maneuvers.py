@@ -16,7 +16,7 @@ import math
 from pathlib import Path
 
 from aircraft.states import DEG, STATE_NAMES
-from controllers.reference import Maneuver, Reference
+from core.reference import Maneuver, Reference
 from harness.datafiles import number, read_toml, shipped, table
 
 SHIPPED_DIR = Path(__file__).parent / "maneuvers"

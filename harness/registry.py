@@ -26,7 +26,7 @@ from typing import Any
 
 from aircraft.plant import LATERAL_STATES, PlantInfo
 from aircraft.states import STATE_NAMES
-from controllers.reference import Maneuver
+from core.reference import Maneuver
 
 #: Kinds of entry, and how a message names each.
 KINDS = {"plant": "plant", "controller": "controller", "estimator": "estimator",
@@ -41,7 +41,7 @@ class Entry:
     """One registered thing. Only the fields of its kind are set.
 
     ``target`` is called with the entry's ``kwargs`` bound: a plant class (``dt_s=``), a
-    controller or estimator factory (a :class:`controllers.base.ControllerContext`), the
+    controller or estimator factory (a :class:`core.interfaces.ControllerContext`), the
     sensors class (``seed=``), a sink class, a study's ``add_subcommand(subparsers)``.
     """
 
@@ -100,9 +100,9 @@ ENTRIES: dict[tuple[str, str], Entry] = {(e.kind, e.name): e for e in (
           "controllers.replay:make", tracks={_F16: ()}, lateral=True),
     # --------------------------------------------------------------------------- estimators
     Entry("estimator", "passthrough", "the measurement is the estimate (needs every state "
-          "measured)", "controllers.estimators:make", sensors=("full", "truth")),
+          "measured)", "estimators.passthrough:make", sensors=("full", "truth")),
     Entry("estimator", "ukf", "unscented Kalman filter on the CasADi F-16 with disturbance "
-          "states (ch. 5)", "controllers.ukf:make", sensors=("full", "alpha-psi", "truth")),
+          "states (ch. 5)", "estimators.ukf:make", sensors=("full", "alpha-psi", "truth")),
     # ----------------------------------------------------------------------- sensor presets
     Entry("sensors", "full", "air data, gyros, attitude, altitude, engine, surfaces; noisy",
           "aircraft.sensors:Sensors", estimator="passthrough", kwargs={"preset_name": "full"}),

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from aircraft.states import U
-from controllers.base import ControlInput, Diagnostics
+from core.interfaces import ControlInput, Diagnostics
 
 
 class _Scripted:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from controllers import blocking as bl
-from controllers.reference import ReferenceSchedule
+from core.reference import ReferenceSchedule
 
 
 def test_fixed_blocks_of_three_over_ten():
@@ -211,8 +211,8 @@ def test_planned_moves_are_constant_within_each_block_and_inside_the_limits():
     # Drive the controller directly over the pitch step and look at every plan it made.
     from aircraft.pitch_plant import PitchPlant
     from aircraft.plant import SurfaceLimits, Wind
-    from controllers.base import ControlInput
     from controllers.blocking import make_blocking
+    from core.interfaces import ControlInput
     from harness import maneuvers
 
     plant = PitchPlant(0.1)

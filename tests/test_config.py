@@ -8,7 +8,7 @@ import pytest
 from aircraft.plant import PlantState
 from aircraft.sensors import Sensors
 from aircraft.states import DEG, N_U, N_X, S, U
-from controllers.reference import ReferenceSchedule
+from core.reference import ReferenceSchedule
 from harness import faults, maneuvers
 from harness.bridge import RunConfig, run, steps_per_period
 from harness.cli import main

@@ -14,9 +14,9 @@ from aircraft import linear_models as lm
 from aircraft.linear_plant import LinearPlant
 from aircraft.plant import SurfaceLimits
 from aircraft.states import DEG, S, U
-from controllers.base import ControlInput
 from controllers.fault_detect import FaultDetector, FdOptions
 from controllers.qp import SOLVERS, LinearMpc, MpcLimits, augment
+from core.interfaces import ControlInput
 from harness.bridge import RunConfig, run
 from harness.log import read_run
 

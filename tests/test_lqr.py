@@ -10,9 +10,9 @@ import aircraft.linearize as lz
 from aircraft.jsbsim_plant import JSBSimPlant
 from aircraft.plant import SurfaceLimits, Wind
 from aircraft.states import DEG, N_X, U_MAX, U_MIN, S, U
-from controllers.base import ControlInput
 from controllers.lqr import make_lqr
-from controllers.reference import ReferenceSchedule
+from core.interfaces import ControlInput
+from core.reference import ReferenceSchedule
 from harness import maneuvers
 from harness.bridge import RunConfig, run
 from harness.log import read_run

@@ -13,10 +13,10 @@ import pytest
 from aircraft.plant import SurfaceLimits
 from aircraft.states import DEG, N_G, S, U, gravity_direction, to_gravity_form
 from controllers import target as tgt
-from controllers.base import ControlInput
 from controllers.nmpc import Nmpc, NmpcOptions
-from controllers.prediction import build
 from controllers.rti import CondensedQp, Problem, Shape, StructuredQp
+from core.interfaces import ControlInput
+from core.prediction import build
 from harness.bridge import RunConfig, run
 from harness.log import read_run
 from harness.metrics import run_metrics

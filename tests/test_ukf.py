@@ -6,7 +6,7 @@ import numpy as np
 
 from aircraft.plant import Wind
 from aircraft.states import DEG, S
-from controllers.ukf import euler_from_quaternion, quaternion_from_euler
+from estimators.ukf import euler_from_quaternion, quaternion_from_euler
 from harness.bridge import RunConfig, run
 from harness.log import read_run
 
@@ -82,7 +82,7 @@ def test_nis_and_nees_are_consistent_over_seeds(tmp_path):
         for s, i in index.items():
             sd = np.asarray(ex[f"sd_{s}"])[keep]
             nees[s] += list((e[keep, i] / sd) ** 2)
-    n_meas = 10  # the full preset's states but engine power (see controllers/ukf.py)
+    n_meas = 10  # the full preset's states but engine power (see estimators/ukf.py)
     assert 0.5 * n_meas < np.mean(nis) < 2.0 * n_meas
     for s, v in nees.items():
         assert 0.25 < np.mean(v) < 2.0, (s, np.mean(v))

@@ -295,8 +295,8 @@ def detection_first(data, opts, period_s: float) -> float | None:
     run flown without it gives exactly the first detection it would have made in the loop.
     """
     from aircraft.plant import SurfaceLimits
-    from controllers.base import ControlInput
     from controllers.fault_detect import FaultDetector
+    from core.interfaces import ControlInput
 
     fd = FaultDetector(opts, period_s)
     c = data.control

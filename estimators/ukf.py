@@ -7,7 +7,7 @@ model's discrete step over one control period:
   quaternion (body to NED, scalar first: Euler angles are singular in the vertical a pull-up
   passes through) and the disturbances the offset-free MPC needs, constant in the model
   (random walks through the process noise), added to the derivatives of their channels;
-* process: one midpoint step of :func:`controllers.prediction.build`'s continuous dynamics
+* process: one midpoint step of :func:`core.prediction.build`'s continuous dynamics
   with the surfaces lagging from their last sensed positions towards the held command; all
   sigma points in ONE call of a mapped, compiled CasADi function;
 * measurements: the sensor preset's states with its noise; bank and heading innovations are
@@ -36,9 +36,10 @@ from scipy.linalg import cholesky
 
 from aircraft import actuators
 from aircraft.states import DEG, N_G, N_U, N_X, STATE_NAMES, G, S, U
-from controllers.base import Diagnostics, Measurement
-from controllers.codegen import Buffered, compiled
-from controllers.prediction import build
+from core.channels import CHANNELS
+from core.codegen import Buffered, compiled
+from core.interfaces import Diagnostics, Measurement
+from core.prediction import build
 
 
 class E(IntEnum):
@@ -230,7 +231,7 @@ _Q_DIST = {"alpha": 0.5 * DEG, "beta": 0.5 * DEG, "p": 5.0 * DEG, "q": 2.0 * DEG
 
 
 class Ukf:
-    """The estimator (:class:`controllers.base.Estimator`)."""
+    """The estimator (:class:`core.interfaces.Estimator`)."""
 
     name = "ukf"
 
@@ -238,8 +239,6 @@ class Ukf:
                  x_init: np.ndarray, channels: tuple[str, ...], aero: str = "tables",
                  initial_std: dict[str, float] | None = None,
                  initial_error: dict[str, float] | None = None) -> None:
-        from controllers.nmpc import CHANNELS
-
         self.period_s = float(period_s)
         # The plant's Pa reading is a definition (50 n2^2 + 50 x the afterburner command, which
         # JSBSim lights at once while N2 still spools) that the model's engine, whose Pa is

@@ -7,7 +7,7 @@ import numpy as np
 
 from aircraft.sensors import Measurement
 from aircraft.states import STATE_NAMES
-from controllers.base import ControllerContext, Diagnostics
+from core.interfaces import ControllerContext, Diagnostics
 
 
 class Passthrough:

@@ -13,7 +13,7 @@ import numpy as np
 
 from aircraft.plant import PlantInfo, SurfaceLimits, Trim
 from aircraft.sensors import Measurement, SensorPreset
-from controllers.reference import Maneuver, ReferenceSchedule
+from core.reference import Maneuver, ReferenceSchedule
 
 
 @dataclass
