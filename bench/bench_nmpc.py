@@ -47,7 +47,8 @@ if str(REPO) not in sys.path:
 
 from aircraft.plant import SurfaceLimits  # noqa: E402
 from aircraft.sensors import Measurement  # noqa: E402
-from controllers.nmpc import Nmpc, NmpcOptions  # noqa: E402
+from controllers.nmpc import Nmpc  # noqa: E402
+from controllers.nmpc_options import NmpcOptions  # noqa: E402
 from core.interfaces import ControlInput  # noqa: E402
 from harness.bridge import RunConfig, run  # noqa: E402
 from harness.log import read_run  # noqa: E402
@@ -123,7 +124,8 @@ def replay(opts: dict, inputs: list[ControlInput], u_trim: np.ndarray, vt: float
 def ukf_steps(meas: list[Measurement], inputs: list[ControlInput], x_trim: np.ndarray,
               aero: str) -> dict:
     from aircraft.sensors import PRESETS
-    from estimators.ukf import DEFAULT_CHANNELS, Ukf
+    from estimators.options import DEFAULT_CHANNELS
+    from estimators.ukf import Ukf
 
     p = PRESETS["full"]
     f = Ukf(0.02, p.measured, p.state_std, x_trim, DEFAULT_CHANNELS["full"], aero)

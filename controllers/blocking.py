@@ -36,6 +36,7 @@ import numpy as np
 import scipy.linalg
 
 from controllers.lmpc import make_lmpc
+from controllers.options import BlockingOptions
 from core.interfaces import ControllerContext
 
 # --------------------------------------------------------------------------------------------
@@ -344,46 +345,6 @@ def lqr_schedule(
 # The controller: lmpc's MPC with the step's T
 # --------------------------------------------------------------------------------------------
 
-STRATEGIES = ("none", "fixed", "moving", "lqr")
-
-
-@dataclass
-class BlockingOptions:
-    """How to block. Everything else in the controller options goes to lmpc's LmpcOptions.
-
-    ``e_th`` is in the project's input units (rad for surfaces, 0..1 for throttle), divided
-    per input by ``u_scale`` (default 1). The offline LQR of (4.6) weighs the tracked outputs
-    with lmpc's ``q``, their integrals with ``lqr_qe`` and the inputs with ``lqr_r`` (default
-    lmpc's ``r``), all in lmpc's design units.
-    """
-
-    strategy: str = "lqr"
-    block: int = 3
-    blocks: tuple[int, ...] | None = None  # fixed only: explicit block lengths (sum N)
-    e_th: float = 1e-3
-    e_th_rel: float | None = None  # if set: e_th = this x the largest LQR change (see lqr_schedule)
-    lqr_qe: float = 0.1
-    lqr_r: tuple[float, ...] | None = None
-    u_scale: tuple[float, ...] | None = None
-    prebuild: bool = True  # set up every window's QP before the run (T is known offline)
-    shift_warm_start: bool | None = None  # None: for the time-varying strategies only
-
-    def __post_init__(self) -> None:
-        if self.strategy not in STRATEGIES:
-            raise ValueError(f"blocking strategy {self.strategy!r}; allowed: "
-                             f"{', '.join(STRATEGIES)}")
-
-    @classmethod
-    def split(cls, options: dict) -> tuple[BlockingOptions, dict]:
-        """(blocking options, the rest for lmpc) from one controller-options dict."""
-        mine = {k: v for k, v in options.items() if k in cls.__dataclass_fields__}
-        rest = {k: v for k, v in options.items() if k not in cls.__dataclass_fields__}
-        for k in ("lqr_r", "u_scale", "blocks"):
-            if isinstance(mine.get(k), list):
-                mine[k] = tuple(mine[k])
-        return cls(**mine), rest
-
-
 class BlockingController:
     """lmpc's linear MPC flown with a blocking schedule: ΔU = (T_k ⊗ I_m) ΔÛ at step k.
 
@@ -479,18 +440,20 @@ def offline_lqr(design, inner, opts: BlockingOptions, schedule, n_rows: int,
 
 
 def make_blocking(airframe: str, trim, period_s: float, schedule, maneuver,
-                  options: dict | None = None) -> BlockingController:
+                  options: BlockingOptions | dict | None = None) -> BlockingController:
     """Build the blocking MPC for a plant's airframe: lmpc's MPC (its design model and defaults
     for that airframe, :func:`controllers.lmpc.make_lmpc`) flown with a blocking schedule.
 
-    ``options``: :class:`BlockingOptions` fields plus any lmpc option (P, N, q, r, preview...).
+    ``options``: :class:`controllers.options.BlockingOptions` (the blocking's and every lmpc
+    option: P, N, q, r, preview...), or a dict of them over the airframe's defaults.
     """
-    bopts, rest = BlockingOptions.split(dict(options or {}))
-    inner = make_lmpc(airframe, trim, period_s, schedule, rest)
+    opts = options if isinstance(options, BlockingOptions) else BlockingOptions.from_dict(
+        {**BlockingOptions.defaults_for(airframe), **(options or {})})
+    inner = make_lmpc(airframe, trim, period_s, schedule, opts)
     n_steps = round(maneuver.duration_s / period_s)
-    sch = build_schedule(inner.design, inner, bopts, schedule, n_steps, period_s, trim.u)
-    return BlockingController(inner, sch, period_s, prebuild=bopts.prebuild,
-                              shift_warm_start=bopts.shift_warm_start)
+    sch = build_schedule(inner.design, inner, opts, schedule, n_steps, period_s, trim.u)
+    return BlockingController(inner, sch, period_s, prebuild=opts.prebuild,
+                              shift_warm_start=opts.shift_warm_start)
 
 
 def make(ctx: ControllerContext) -> BlockingController:

@@ -142,7 +142,7 @@ class JsbsimDesign(DesignModel):
     there), not Table 2.3's -20..90 deg. Throttle rate: 100 %/s (our choice; the JSBSim
     throttle has no servo, the engine's own spool-up is slower).
 
-    With ``scheduled`` (the default on JSBSim, see :data:`controllers.lmpc.AIRFRAME_DEFAULTS`)
+    With ``scheduled`` (the default on JSBSim, see :data:`controllers.options.AIRFRAME_DEFAULTS`)
     this design keeps the coordinates (deviations from trim) and the trim model is one point of
     a :class:`controllers.qp.ScheduledMpc`; the others are :meth:`model_schedule`'s frozen
     pull-up points in the same units.

@@ -38,40 +38,42 @@ residual of fault-free runs, dd long enough not to fire on one noisy sample.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from aircraft.plant import SurfaceLimits
 from aircraft.states import DEG, U
 from core.interfaces import ControlInput
+from core.options import Options, option
 
 NOMINAL, TIGHT, PROBE = 0, 1, 2
 _STATE_NAMES = {NOMINAL: "nominal", TIGHT: "tight", PROBE: "probe"}
 
 
 @dataclass(frozen=True)
-class FdOptions:
+class FdOptions(Options):
     """Detector tuning (degrees and seconds in the names; converted inside)."""
 
-    window: int = 5  # dd, control steps
-    threshold_deg: float = 1.0  # C_e^th
-    gamma_deg: float = 0.5  # margin inside the fault while tight
-    alpha_deg: float = 2.0  # probing margin / stall-load-ended distance
-    delay_s: float = 0.5  # how long the tight bound holds before probing
-    lag_rps: float = 20.2  # fault-free actuator model: elevator lag (3.2.2)
-    rate_dps: float = 60.0  # and its rate limit (Table 2.3)
-    substep_s: float = 0.01  # integration step of the model (the plant's step)
+    component: ClassVar[str] = "fd"
 
-    def __post_init__(self) -> None:
-        if not (isinstance(self.window, int) and self.window >= 1):
-            raise ValueError(f"fd window = {self.window!r}; allowed: an integer >= 1 (steps)")
-        for name in ("threshold_deg", "gamma_deg", "alpha_deg", "lag_rps", "rate_dps",
-                     "substep_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"fd {name} = {getattr(self, name)} must be > 0")
-        if self.delay_s < 0:
-            raise ValueError(f"fd delay_s = {self.delay_s} must be >= 0")
+    window: int = option(5, "dd: the residual's window", unit="control steps", lo=1, hi=1000)
+    threshold_deg: float = option(1.0, "C_e^th: a residual RMS at least this is a fault",
+                                  unit="deg", above=0.0, hi=90.0)
+    gamma_deg: float = option(0.5, "the margin inside the fault while the bound is tight",
+                              unit="deg", above=0.0, hi=30.0)
+    alpha_deg: float = option(2.0, "the probing margin, and the distance from the fault "
+                              "position at which the stall load has ended", unit="deg",
+                              above=0.0, hi=30.0)
+    delay_s: float = option(0.5, "how long the tight bound holds before probing", unit="s",
+                            lo=0.0, hi=60.0)
+    lag_rps: float = option(20.2, "the fault-free actuator model's elevator lag (3.2.2)",
+                            unit="rad/s", above=0.0, hi=1000.0)
+    rate_dps: float = option(60.0, "the fault-free actuator model's rate limit (Table 2.3)",
+                             unit="deg/s", above=0.0, hi=1000.0)
+    substep_s: float = option(0.01, "integration step of the actuator model (the plant's)",
+                              unit="s", lo=1e-4, hi=1.0)
 
 
 class FaultDetector:
@@ -85,15 +87,6 @@ class FaultDetector:
         self._h = self.period_s / n_sub
         self._decay = np.exp(-opts.lag_rps * self._h)
         self.reset()
-
-    @classmethod
-    def from_dict(cls, d: dict, period_s: float) -> FaultDetector:
-        known = {f.name for f in fields(FdOptions)}
-        bad = sorted(set(d) - known)
-        if bad:
-            raise ValueError(f"unknown fd option(s) {', '.join(bad)}; allowed: "
-                             f"{', '.join(sorted(known))}")
-        return cls(FdOptions(**d), period_s)
 
     def reset(self) -> None:
         self.state = NOMINAL

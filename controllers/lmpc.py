@@ -3,55 +3,23 @@
 :class:`LmpcController` is a design model (:mod:`controllers.designs`, picked by the plant's
 airframe) plus the QP engine (:mod:`controllers.qp`), optionally with the fault detector of
 section 3.4 (:mod:`controllers.fault_detect`). The registry names it twice, ``lmpc`` and
-``lmpc-fd``: one factory, :func:`make`, with ``fd`` bound for the second.
+``lmpc-fd``: one factory, :func:`make`; the second's options hold the detector's.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from aircraft import linear_models as lm
-from aircraft.linearize import PULLUP_ALPHAS_DEG, PULLUP_VT_FRACTIONS
 from aircraft.plant import SurfaceLimits, Trim
 from aircraft.states import DEG, S
 from controllers.designs import DesignModel, design_for
+from controllers.fault_detect import FdOptions
+from controllers.options import LmpcFdOptions, LmpcOptions
 from controllers.qp import LinearMpc, MpcSolution, ScheduledMpc
 from core.interfaces import ControlInput, ControllerContext, Diagnostics
-
-
-@dataclass
-class LmpcOptions:
-    """Tuning, with the values used for the dissertation reproduction (harness/studies/lmpc.py)."""
-
-    P: int = 40  # prediction horizon, steps
-    N: int = 10  # control horizon, steps
-    q: tuple[float, ...] = (1.0, 0.0, 0.0)  # output weights (2.4.3.3: alpha only)
-    r: tuple[float, ...] = (1.0, 1.0)  # increment weights (2.4.3.3: identity)
-    preview: bool = False  # True: use the future reference; the dissertation holds r(k) (1.44)
-    slack_weights: tuple[float, float] = (1.0, 100.0)  # (quadratic, linear) slack penalty
-    osqp: dict = field(default_factory=dict)  # OSQP settings (solver "osqp" only)
-    solver: str = "daqp"  # QP solver: one of SOLVERS (see there for why DAQP by default)
-    #: JSBSim only: schedule the prediction model over frozen pull-up points (alpha, Vt)
-    #: instead of the one linearisation at trim (``JsbsimDesign.model_schedule``)
-    scheduled: bool = False
-    alphas_deg: tuple[float, ...] = PULLUP_ALPHAS_DEG
-    vt_fractions: tuple[float, ...] = PULLUP_VT_FRACTIONS
-    #: the alpha the schedule is looked up at: "measured", "reference" (the tracked alpha
-    #: reference, where the hold will be) or "mean" (halfway between)
-    sched_alpha: str = "measured"
-
-    @classmethod
-    def from_dict(cls, d: dict) -> LmpcOptions:
-        known = {f for f in cls.__dataclass_fields__}
-        bad = sorted(set(d) - known - {"fd"})
-        if bad:
-            raise ValueError(f"unknown lmpc option(s) {', '.join(bad)}; allowed: "
-                             f"{', '.join(sorted(known | {'fd'}))}")
-        kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items() if k != "fd"}
-        return cls(**kw)
 
 
 class LmpcController:
@@ -181,51 +149,26 @@ class LmpcController:
         return u, diag
 
 
-#: Tuning that differs from :class:`LmpcOptions`'s (the linear-model reproduction's), per
-#: airframe (:attr:`aircraft.plant.PlantInfo.airframe`).
-#:
-#: ``f16-6dof`` (JSBSim): one linearisation at trim is far from the aircraft at 30 deg and
-#: 250 ft/s (elevator power falls with dynamic pressure): with it the dissertation's r = 1
-#: makes the plan bang-bang and the loop oscillates (measured: 16 % overshoot, no settling of
-#: the return), r = 100 and a 1.6 s horizon fly 30 deg (about 9 % overshoot) but not 40 (55 %,
-#: then the aircraft stalls out and the run aborts). So the prediction model is scheduled over
-#: frozen pull-up points (as the LQR's gains are), looked up at the alpha *reference*: the
-#: model of the point the hold will be at. Looked up at the measured alpha instead, the plan
-#: is made with the low-alpha model all the way up and overshoots (23 % at 40 deg); halfway,
-#: 19 %. r = 50 (of 30, 50, 100, 300 measured with the reference lookup) flies 30, 40 and 45
-#: deg within 7 % overshoot; see harness/studies/lmpc.py's jsbsim comparison.
-#:
-#: ``pitch`` (model 4.7, chapter 4): section 4.4's horizon 10, the weights of the reproduction
-#: (the dissertation prints none): theta error 1 per deg^2, move 0.1 per deg^2; the pitch
-#: bound's slack penalty and OSQP's settings pinned here so the reproduction does not move
-#: when lmpc retunes its own defaults: a fixed rho-update interval makes OSQP's iterations
-#: (and so the runs) repeatable; its default times them by the setup's wall clock.
-AIRFRAME_DEFAULTS: dict[str, dict] = {
-    "f16-6dof": {"P": 80, "N": 10, "r": (50.0, 50.0), "scheduled": True,
-                 "sched_alpha": "reference"},
-    "pitch": {"P": 10, "N": 10, "q": (1.0,), "r": (0.1,), "slack_weights": (1e4, 1e3),
-              "osqp": {"eps_abs": 1e-4, "eps_rel": 1e-4, "adaptive_rho_interval": 25}},
-}
-
-
 def make_lmpc(airframe: str, trim: Trim, period_s: float, schedule=None,
-              options: dict | None = None, fd: bool = False) -> LmpcController:
+              options: LmpcOptions | dict | None = None, fd: bool = False) -> LmpcController:
     """Build the linear MPC for a plant's airframe (its design model: ``designs.DESIGNS``).
 
     ``period_s``: controller period (the model is discretised exactly at it); ``schedule``:
-    the maneuver's ReferenceSchedule (used when ``options["preview"]``); ``options``:
-    LmpcOptions fields over :data:`AIRFRAME_DEFAULTS`, plus ``"fd"``: a dict of FaultDetector
-    options (only with ``fd=True``, the fault detector of section 3.4, Table 3.1).
+    the maneuver's ReferenceSchedule (used when ``options.preview``); ``options``:
+    :class:`controllers.options.LmpcOptions` (:class:`~controllers.options.LmpcFdOptions`
+    with ``fd=True``: the fault detector of section 3.4, Table 3.1), or a dict of their fields
+    over the airframe's defaults (:data:`controllers.options.AIRFRAME_DEFAULTS`).
     """
-    options = {**AIRFRAME_DEFAULTS.get(airframe, {}), **(options or {})}
-    fd_opts = options.get("fd", {})
-    opts = LmpcOptions.from_dict(options)
+    cls = LmpcFdOptions if fd else LmpcOptions
+    opts = options if isinstance(options, LmpcOptions) else cls.from_dict(
+        {**cls.defaults_for(airframe), **(options or {})})
     design = design_for(airframe, trim)
     detector = None
     if fd:
         from controllers.fault_detect import FaultDetector
 
-        detector = FaultDetector.from_dict(fd_opts, period_s)
+        detector = FaultDetector(opts.fd if isinstance(opts, LmpcFdOptions) else FdOptions(),
+                                 period_s)
     models = None
     if opts.scheduled:
         model_schedule = getattr(design, "model_schedule", None)
@@ -237,7 +180,8 @@ def make_lmpc(airframe: str, trim: Trim, period_s: float, schedule=None,
                           name="lmpc-fd" if fd else "lmpc", model_schedule=models)
 
 
-def make(ctx: ControllerContext, fd: bool = False) -> LmpcController:
-    """The registry's factory: ``lmpc``, and ``lmpc-fd`` with ``fd=True`` bound."""
+def make(ctx: ControllerContext) -> LmpcController:
+    """The registry's factory: ``lmpc``, and ``lmpc-fd`` (its options,
+    :class:`~controllers.options.LmpcFdOptions`, hold the detector's)."""
     return make_lmpc(ctx.plant_info.airframe, ctx.trim, ctx.period_s, ctx.schedule,
-                     ctx.options, fd)
+                     ctx.options, fd=isinstance(ctx.options, LmpcFdOptions))

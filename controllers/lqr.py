@@ -60,9 +60,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from aircraft.linearize import PULLUP_ALPHAS_DEG, PULLUP_VT_FRACTIONS, linearize, pullup_grid
+from aircraft.linearize import PULLUP_VT_FRACTIONS, linearize, pullup_grid
 from aircraft.plant import Trim
 from aircraft.states import DEG, N_U, U_MAX, U_MIN, S, U
+from controllers.options import LQR_ALPHAS_DEG, LqrOptions
 from core.interfaces import ControlInput, ControllerContext, Diagnostics
 from core.reference import ReferenceSchedule
 
@@ -88,19 +89,10 @@ _R = {U.THROTTLE: 0.3, U.ELEVATOR: 5.0 * DEG, U.AILERON: 10.0 * DEG, U.RUDDER: 1
 #: proportional part's job; integrating its transient would only wind up and overshoot.
 INTEGRATION_BAND = 3.0 * DEG
 
-#: The schedule's grid: the frozen pull-up grid up to 40 deg (27 points + the trim). A finer
-#: one (-5..40 deg by 4-5, 4 airspeeds) flew the pull-ups within 0.1 s and 0.3 % of these; a
-#: coarser one (every 10 deg) lost ~0.1 s. The grid's 45 deg point is the LMPC's, for its
-#: 45 deg holds; the LQR's runs were measured without it (above 40 deg it holds 40's gains).
-DEFAULT_ALPHAS_DEG = tuple(a for a in PULLUP_ALPHAS_DEG if a <= 40.0)
-DEFAULT_VT_FRACTIONS = PULLUP_VT_FRACTIONS
-#: Bandwidth of the alpha command shaping (rad/s; critically damped, 10-90 % rise 3.36 / w).
-DEFAULT_REF_FILTER = 3.0
 #: Share of the shaped alpha rate fed forward into the pitch-rate operating point. All of it
 #: over-asks (in a pull-up gamma_dot grows with alpha, so q rises by less than alpha_dot),
 #: none of it lags; 0.5 was the best of 0, 0.5, 1 on the 30 deg pull-up (tests/test_lqr.py).
 RATE_FF = 0.5
-_OPTIONS = frozenset({"scheduled", "alphas_deg", "vt_fractions", "ref_filter_rad_s"})
 
 
 @dataclass(frozen=True)
@@ -166,8 +158,8 @@ def lqr_gain(Aa: np.ndarray, Ba: np.ndarray) -> tuple[np.ndarray, float]:
     return K, rho
 
 
-def design_schedule(trim: Trim, period_s: float, alphas_deg=DEFAULT_ALPHAS_DEG,
-                    vt_fractions=DEFAULT_VT_FRACTIONS, scheduled: bool = True,
+def design_schedule(trim: Trim, period_s: float, alphas_deg=LQR_ALPHAS_DEG,
+                    vt_fractions=PULLUP_VT_FRACTIONS, scheduled: bool = True,
                     ) -> list[list[GainPoint]]:
     """Gain points: one row per airspeed (the trim's and fractions of it, highest last), each
     a list sorted by alpha. The trim's row holds the trim itself and frozen pull-up points at
@@ -342,31 +334,20 @@ class LQRController:
 
 
 def make_lqr(trim: Trim, period_s: float, schedule: ReferenceSchedule,
-             options: dict | None = None) -> LQRController:
+             options: LqrOptions | dict | None = None) -> LQRController:
     """Design the LQR for a run: linearise JSBSim about ``trim`` (and along the pull-up).
 
-    ``options``: ``scheduled`` (bool, default True: gain-schedule over alpha; False: the one
-    linearisation at trim), ``alphas_deg`` (the schedule's grid).
+    ``options``: :class:`controllers.options.LqrOptions` (or its dict).
     """
-    options = dict(options or {})
-    bad = set(options) - _OPTIONS
-    if bad:
-        raise ValueError(f"unknown LQR option(s) {sorted(bad)}; allowed: {sorted(_OPTIONS)}")
+    o = LqrOptions.of(options)
     if not (period_s > 0 and np.isfinite(period_s)):
         raise ValueError(f"control period {period_s} s must be a positive number")
     unsupported = set(schedule.signals) - ALLOWED_REFS
     if unsupported:
         raise ValueError(f"the LQR cannot track {sorted(unsupported)}; it tracks "
                          f"{sorted(ALLOWED_REFS)}")
-    alphas = tuple(float(a) for a in options.get("alphas_deg", DEFAULT_ALPHAS_DEG))
-    fracs = tuple(float(f) for f in options.get("vt_fractions", DEFAULT_VT_FRACTIONS))
-    if any(not 0.2 <= f <= 1.0 for f in fracs):
-        raise ValueError(f"vt_fractions {fracs}: each must be in 0.2 .. 1.0 of the trim's Vt")
-    rows = design_schedule(trim, period_s, alphas, fracs, bool(options.get("scheduled", True)))
-    wf = float(options.get("ref_filter_rad_s", DEFAULT_REF_FILTER))
-    if not 0.0 <= wf <= 50.0:
-        raise ValueError(f"ref_filter_rad_s = {wf}; allowed: 0 (off) .. 50 rad/s")
-    return LQRController(trim, period_s, rows, trim.x[S.VT], wf)
+    rows = design_schedule(trim, period_s, o.alphas_deg, o.vt_fractions, o.scheduled)
+    return LQRController(trim, period_s, rows, trim.x[S.VT], o.ref_filter_rad_s)
 
 
 def make(ctx: ControllerContext) -> LQRController:

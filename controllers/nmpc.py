@@ -37,7 +37,6 @@ The NMPC is the tree of one scenario.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -47,170 +46,15 @@ from aircraft.states import DEG, N_G, N_U, N_X, G, S, U, to_gravity_form
 from controllers import target as tgt
 from controllers.fault_detect import FaultDetector
 from controllers.nlp import Nlp
+from controllers.nmpc_options import NmpcOptions
 from controllers.rti import CondensedQp, Problem, Shape, StructuredQp, scenario_tree
 from core.channels import CHANNELS
 from core.codegen import Buffered, compiled
-from core.interfaces import ControlInput, Diagnostics
+from core.interfaces import ControlInput, ControllerContext, Diagnostics
 from core.prediction import N_XI, PredictionModel, build
 from surrogates.export import outside_envelope
 
 NZ = N_XI + N_U
-
-
-#: Where the limits the NMPC holds come from: the limits in force as the actuators report them,
-#: the nominal ones (Table 5.2), or the chapter-3 fault detector's reconfiguration of them.
-LIMITS = ("reported", "nominal", "detected")
-SOLVERS = ("daqp", "hpipm", "ipopt")
-
-
-@dataclass
-class NmpcOptions:
-    """Tuning; angles in deg and rates in deg/s where the name says so (user-facing)."""
-
-    N: int = 20
-    dt_s: float = 0.05  # shooting interval (the horizon is N * dt_s)
-    aero: str = "nn"  # "nn" (the surrogate) | "tables" (JSBSim's, exact)
-    # one step per interval: rk4 | midpoint (half the model evaluations; the 40 deg pull-up,
-    # herbst and the stalled herbst fly the same to 0.01 s)
-    integrator: str = "midpoint"
-    #: daqp: condensed, move-blocked QP; hpipm: sparse QP, every interval free; ipopt: the
-    #: whole NLP to convergence (the benchmark's baseline)
-    solver: str = "daqp"
-    sqp_iters: int = 1  # 1: real-time iteration; more: SQP until the inputs move < sqp_tol
-    sqp_tol: float = 1e-4  # scaled input change
-    solver_options: dict = field(default_factory=dict)  # passed to casadi.conic
-    blocks: tuple[int, ...] = (1, 1, 1, 2, 2, 3, 4, 6)  # intervals per input block (daqp)
-    offset_free: bool = True  # use the estimator's disturbance (False: the plain NMPC)
-    disturbances: tuple[str, ...] = ("alpha", "beta", "p", "q", "r")
-    # Bryson's rule: one unit of cost per this deviation
-    alpha_deg: float = 0.5
-    beta_deg: float = 0.5
-    phi_deg: float = 2.0
-    p_dps: float = 10.0
-    q_dps: float = 4.0  # 5: 2.1 % overshoot at 40 deg (noisy sensors + UKF), 4: 1.7 %
-    r_dps: float = 5.0
-    vt_fps: float = 1e3  # speed error: the throttle holds it through the target, not this
-    speed_tau_s: float = 5.0  # the target throttle recovers the reference speed at this rate
-    surface_deg: float = 20.0  # command away from the target's
-    throttle: float = 0.3  # throttle away from the target's (the one that holds the speed)
-    rate_dps: float = 30.0  # surface rate
-    terminal: float = 10.0
-    budget_s: float = float("inf")  # a step slower than this falls back to the shifted plan
-    target_iters: int = 1  # Newton steps a control step, from the last target (it moves little)
-    limits: str = "reported"  # reported (the limits in force) | nominal | detected (ch. 3 FD)
-    fd_options: dict = field(default_factory=dict)
-    #: scenarios per branching: 1 (the NMPC), or a preset of SCENARIO_SETS (3, 9), or a list
-    #: of {"effectiveness": [e, a, r] or one number, "disturbance": {channel: offset},
-    #: "probability": p}
-    scenarios: int | list = 1
-    robust_horizon: int = 1  # input blocks over which the scenarios branch
-    scenario_list: list = field(default_factory=list, init=False, repr=False)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> NmpcOptions:
-        known = {f.name for f in fields(cls) if f.init}
-        bad = sorted(set(d) - known)
-        if bad:
-            raise ValueError(f"unknown nmpc option(s) {', '.join(bad)}; allowed: "
-                             f"{', '.join(sorted(known))}")
-        return cls(**d)
-
-    def __post_init__(self) -> None:
-        if not (isinstance(self.N, int) and self.N >= 2):
-            raise ValueError(f"nmpc N = {self.N!r}; allowed: an integer >= 2")
-        if not self.dt_s > 0:
-            raise ValueError(f"nmpc dt_s = {self.dt_s}; allowed: > 0")
-        self.disturbances = tuple(self.disturbances)
-        self.blocks = tuple(int(b) for b in self.blocks)
-        if self.solver not in SOLVERS:
-            raise ValueError(f"nmpc solver {self.solver!r}; allowed: {', '.join(SOLVERS)}")
-        if self.solver == "daqp" and sum(self.blocks) != self.N:
-            raise ValueError(f"nmpc blocks {list(self.blocks)} sum to {sum(self.blocks)}; they "
-                             f"must sum to N = {self.N}")
-        if self.limits not in LIMITS:
-            raise ValueError(f"nmpc limits {self.limits!r}; allowed: {', '.join(LIMITS)}")
-        for c in self.disturbances:
-            if c not in CHANNELS:
-                raise ValueError(f"nmpc disturbance channel {c!r}; allowed: "
-                                 f"{', '.join(CHANNELS)}")
-        self.scenario_list = scenario_set(self.scenarios, self.disturbances)
-        if len(self.scenario_list) > 1 and self.solver != "daqp":
-            raise ValueError(f"nmpc solver {self.solver!r} solves one scenario; the scenario "
-                             "tree needs solver daqp")
-        if not (isinstance(self.robust_horizon, int)
-                and 1 <= self.robust_horizon <= len(self.blocks)):
-            raise ValueError(f"nmpc robust_horizon = {self.robust_horizon!r}; allowed: 1 .. "
-                             f"{len(self.blocks)} (the input blocks)")
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """One branch of the scenario tree: what the model may have wrong."""
-
-    effectiveness: tuple[float, float, float]  # elevator, aileron, rudder deflection gains
-    disturbance: dict[str, float]  # offsets added to the estimated disturbance, by channel
-    probability: float
-
-
-#: The aerodynamic error a scenario adds (rad/s^2 on p, q, r): about the surrogate's largest
-#: moment error (3 % of a table's range) at the trim's dynamic pressure (ΔCm ~ 0.005 is
-#: ~0.06 rad/s^2 on q at 500 ft/s, 15 000 ft).
-AERO_ERROR = {"p": 0.05, "q": 0.05, "r": 0.02}
-#: Surface effectiveness spread (a stall load, a damaged surface, the surrogate's
-#: control-derivative error): +-20 %.
-EFFECTIVENESS = (0.8, 1.0, 1.2)
-#: Branch probabilities of a three-level uncertainty (low, nominal, high).
-P3 = (0.25, 0.5, 0.25)
-
-
-def _error(sign: float) -> dict[str, float]:
-    return {c: sign * v for c, v in AERO_ERROR.items()}
-
-
-#: The preset scenario sets by size: the model as it is; weak surfaces with the error that
-#: needs them most, nominal, strong; every effectiveness with every aerodynamic error.
-SCENARIO_SETS: dict[int, list[Scenario]] = {
-    1: [Scenario((1.0, 1.0, 1.0), {}, 1.0)],
-    3: [Scenario((e,) * 3, _error(s), p)
-        for e, s, p in zip(EFFECTIVENESS, (-1.0, 0.0, 1.0), P3, strict=True)],
-    9: [Scenario((e,) * 3, _error(s), pe * ps)
-        for e, pe in zip(EFFECTIVENESS, P3, strict=True)
-        for s, ps in zip((-1.0, 0.0, 1.0), P3, strict=True)],
-}
-
-
-def scenario_set(spec: int | list, channels: tuple[str, ...]) -> list[Scenario]:
-    """The scenarios an option names: a preset size or explicit dicts."""
-    if isinstance(spec, int) and not isinstance(spec, bool):
-        if spec not in SCENARIO_SETS:
-            raise ValueError(f"nmpc scenarios = {spec}; allowed presets: "
-                             f"{', '.join(map(str, SCENARIO_SETS))} (or a list)")
-        out = SCENARIO_SETS[spec]
-    elif isinstance(spec, list | tuple) and spec:
-        out = []
-        for i, d in enumerate(spec):
-            if not isinstance(d, dict) or set(d) - {"effectiveness", "disturbance",
-                                                    "probability"}:
-                raise ValueError(f"nmpc scenario {i}: {d!r}; allowed keys: effectiveness, "
-                                 "disturbance, probability")
-            e = d.get("effectiveness", 1.0)
-            e = (float(e),) * 3 if isinstance(e, int | float) else tuple(float(x) for x in e)
-            if len(e) != 3 or min(e) <= 0:
-                raise ValueError(f"nmpc scenario {i}: effectiveness {e}; allowed: one or three "
-                                 "positive gains")
-            out.append(Scenario(e, {str(k): float(v) for k, v in d.get("disturbance", {}).items()},
-                                float(d.get("probability", 1.0 / len(spec)))))
-    else:
-        raise ValueError(f"nmpc scenarios = {spec!r}; allowed: 1, 3, 9 or a list of scenarios")
-    for sc in out:
-        bad = set(sc.disturbance) - set(channels)
-        if bad:
-            raise ValueError(f"nmpc scenario disturbance channel(s) {sorted(bad)}; allowed: "
-                             f"{', '.join(channels)}")
-    if abs(sum(sc.probability for sc in out) - 1.0) > 1e-6:
-        raise ValueError(f"nmpc scenario probabilities sum to "
-                         f"{sum(sc.probability for sc in out):g}; they must sum to 1")
-    return out
 
 
 #: Scales of the QP's variables (xi then u): deviations of about this size are O(1).
@@ -239,7 +83,9 @@ class Nmpc:
         self.period_s = float(period_s)
         self.u_trim = np.asarray(u_trim, float)
         self.vt_ref = float(vt_ref_fps)
-        self.model = model or build(opts.aero, tuple(CHANNELS[c] for c in opts.disturbances),
+        self.channels = opts.model_channels
+        self._read = [self.channels.index(c) for c in opts.read]
+        self.model = model or build(opts.aero, tuple(CHANNELS[c] for c in self.channels),
                                     opts.integrator)
         N = opts.N
         self.dts = np.full(N, opts.dt_s)
@@ -267,7 +113,7 @@ class Nmpc:
         br = self.tree.branch[:, block_of]  # (L, N)
         self._lin.arg("eff").reshape(L, N, 3)[:] = np.array(
             [[scen[b].effectiveness for b in row] for row in br])
-        dchan = opts.disturbances
+        dchan = self.channels
         self._d_offset = np.array([[[scen[b].disturbance.get(c, 0.0) for c in dchan]
                                     for b in row] for row in br])  # (L, N, nd)
         self._f = tgt.buffered_f(f.fn)
@@ -281,7 +127,7 @@ class Nmpc:
             self.qp = StructuredQp(shape, _SX, _SU, so)
         else:
             self._nlp = Nlp(self.model, self.dts, len(self._W[0]), C, D, so)
-        self.detector = (FaultDetector.from_dict(opts.fd_options, period_s)
+        self.detector = (FaultDetector(opts.fd_options, period_s)
                          if opts.limits == "detected" else None)
         self.nominal = SurfaceLimits()
         self.reset()
@@ -399,7 +245,7 @@ class Nmpc:
             status = "fallback"
             events.append(("solver_fallback", f"{o.solver} returned {res.status} at t = "
                            f"{inp.t_s:.3f} s; previous plan shifted"))
-        if t_end - t0 > o.budget_s and status == "ok":
+        if o.budget_s is not None and t_end - t0 > o.budget_s and status == "ok":
             x_new, u_new, status = xs, us, "over_budget"
             events.append(("solver_fallback", f"step took {1e3 * (t_end - t0):.2f} ms > "
                            f"budget {1e3 * o.budget_s:.2f} ms at t = {inp.t_s:.3f} s; previous "
@@ -410,7 +256,7 @@ class Nmpc:
             "linearise_s": t_lin, "qp_s": t_qp, "sqp_iterations": float(sqp),
             "target_alpha_deg": tg.z[G.ALPHA] / DEG, "target_q_dps": tg.z[G.Q] / DEG,
             "target_elevator_deg": tg.pos[0] / DEG, "target_residual": tg.residual,
-            **{f"d_{n}": float(v) for n, v in zip(o.disturbances, d, strict=True)},
+            **{f"d_{n}": float(v) for n, v in zip(self.channels, d, strict=True)},
         })
         if self.leaves > 1:  # non-anticipativity: one first move for every scenario
             extra["first_move_spread"] = float(np.max(np.ptp(u_new[:, 0], axis=0)))
@@ -483,9 +329,11 @@ class Nmpc:
                  f"{what}")]
 
     def _disturbance(self, inp: ControlInput) -> np.ndarray:
-        if not self.o.offset_free:
-            return np.zeros(len(self.o.disturbances))
-        return np.array([float(inp.disturbance.get(c, 0.0)) for c in self.o.disturbances])
+        """The model's disturbance: the estimate in the channels read, zero in the rest."""
+        d = np.zeros(len(self.channels))
+        for i, c in zip(self._read, self.o.read, strict=True):
+            d[i] = inp.disturbance[c]
+        return d
 
     def _shifted(self, xi0: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Every leaf's last plan moved one control period on (states interpolated, inputs
@@ -531,20 +379,16 @@ def _as_function(mapped, name: str):
                        ["xi_next", "jac"])
 
 
-def make(ctx, smpc: bool = False, fd: bool = False) -> Nmpc:
-    """Factory: the NMPC (``smpc``: the scenario MPC, three scenarios unless the options name
-    others; ``fd``: the surface limits from the chapter-3 fault detector rather than as the
-    actuators report them) for the context's plant (the 6-DOF F-16 only)."""
-    o = dict(ctx.options)
-    if smpc:
-        o.setdefault("scenarios", 3)
-    if fd:
-        o.setdefault("limits", "detected")
-    opts = NmpcOptions.from_dict(o)
+def make(ctx: ControllerContext) -> Nmpc:
+    """Factory: the NMPC for the context's plant (the 6-DOF F-16 only); the scenario MPC when
+    its options name scenarios (``smpc``: three unless they name others; ``-fd``: the surface
+    limits from the chapter-3 fault detector rather than as the actuators report them)."""
+    opts = NmpcOptions.of(ctx.options)
     vt_ref = ctx.trim.x[S.VT]
     if hasattr(ctx.schedule, "signals") and "vt" in ctx.schedule.signals:
         vt_ref = float(ctx.schedule.value("vt", 0.0))
     assert N_X == 11
     c = Nmpc(opts, ctx.period_s, ctx.trim.u, vt_ref)
-    c.name = ("smpc" if smpc else "nmpc") + ("-fd" if fd else "")
+    c.name = ("smpc" if len(opts.scenario_list) > 1 else "nmpc") + (
+        "-fd" if opts.limits == "detected" else "")
     return c

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from aircraft.states import N_U
+from controllers.options import ReplayOptions
 from core.interfaces import ControlInput, ControllerContext, Diagnostics
 
 #: Time stamps are multiples of the plant step; this keeps a node exactly on a step from
@@ -39,20 +39,8 @@ class Replay:
 
 
 def make(ctx: ControllerContext) -> Replay:
-    """Registry factory ("replay"): options ``t_s`` (n+1 node times from the start, s,
-    increasing from 0), ``u`` (n commands, each N_U long), ``start_s`` (default 1.0)."""
-    o = ctx.options
-    if "t_s" not in o or "u" not in o:
-        raise ValueError("controller 'replay' needs options t_s (node times, s) and u (one "
-                         "command per interval); `viper bound` writes them")
-    t = np.asarray(o["t_s"], float)
-    u = np.asarray(o["u"], float)
-    if t.ndim != 1 or u.ndim != 2 or u.shape != (t.size - 1, N_U):
-        raise ValueError(f"replay: t_s has shape {t.shape}, u {u.shape}; allowed: n+1 times and "
-                         f"(n, {N_U}) commands")
-    if t[0] != 0.0 or np.any(np.diff(t) <= 0) or not np.all(np.isfinite(u)):
-        raise ValueError("replay: t_s must start at 0 and increase; u must be finite")
-    start = float(o.get("start_s", 1.0))
-    if not start >= 0.0:
-        raise ValueError(f"replay: start_s = {start}; allowed: >= 0")
-    return Replay(ctx.trim.u, start, t, u)
+    """Registry factory ("replay"): :class:`controllers.options.ReplayOptions` (``t_s``: n+1
+    node times from the start, s, increasing from 0; ``u``: n commands, each N_U long;
+    ``start_s``, default 1.0)."""
+    o = ReplayOptions.of(ctx.options)
+    return Replay(ctx.trim.u, o.start_s, np.asarray(o.t_s, float), np.asarray(o.u, float))

@@ -13,6 +13,7 @@ import numpy as np
 
 from aircraft.plant import PlantInfo, SurfaceLimits, Trim
 from aircraft.sensors import Measurement, SensorPreset
+from core.options import NoOptions, Options
 from core.reference import Maneuver, ReferenceSchedule
 
 
@@ -77,4 +78,5 @@ class ControllerContext:
     schedule: ReferenceSchedule
     maneuver: Maneuver
     sensors: SensorPreset
-    options: dict = field(default_factory=dict)
+    #: the component's options (its registry entry's class), checked before the run
+    options: Options = field(default_factory=NoOptions)

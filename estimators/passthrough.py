@@ -25,9 +25,6 @@ class Passthrough:
 
 def make(ctx: ControllerContext) -> Passthrough:
     """The registry's factory ("passthrough")."""
-    if ctx.options:
-        raise ValueError(f"estimator option(s) {', '.join(sorted(ctx.options))}: the passthrough "
-                         "estimator takes none (the ukf does: initial_error, aero, ...)")
     measured = ctx.sensors.measured
     missing = [n for i, n in enumerate(STATE_NAMES) if i not in measured]
     if missing:

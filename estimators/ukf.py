@@ -27,7 +27,6 @@ innovation, the standard deviation of every state, and the disturbance estimates
 from __future__ import annotations
 
 import time
-from enum import IntEnum
 
 import casadi as ca
 import numpy as np
@@ -38,28 +37,11 @@ from aircraft import actuators
 from aircraft.states import DEG, N_G, N_U, N_X, STATE_NAMES, G, S, U
 from core.channels import CHANNELS
 from core.codegen import Buffered, compiled
-from core.interfaces import Diagnostics, Measurement
+from core.interfaces import ControllerContext, Diagnostics, Measurement
 from core.prediction import build
+from estimators.options import ERROR_UNITS, UkfOptions
+from estimators.ukf_state import N_E, E
 
-
-class E(IntEnum):
-    """The estimator's state ordering (then the disturbances)."""
-
-    VT = 0
-    ALPHA = 1
-    BETA = 2
-    P = 3
-    Q = 4
-    R = 5
-    H = 6
-    PA = 7
-    Q0 = 8
-    Q1 = 9
-    Q2 = 10
-    Q3 = 11
-
-
-N_E = len(E)
 _QUAT = slice(E.Q0, E.Q3 + 1)
 #: G-form states that are also estimator states, in pairs (G index, E index).
 _SHARED = [(G.VT, E.VT), (G.ALPHA, E.ALPHA), (G.BETA, E.BETA), (G.P, E.P), (G.Q, E.Q),
@@ -215,11 +197,6 @@ class _Ukf(UnscentedKalmanFilter):
         self.z = np.array(z)
 
 
-#: Disturbance channels a UKF estimates by default, per sensor preset: as many as the
-#: sensors observe. alpha-psi: a pitching moment (seen in alpha) and a yawing one (in psi).
-DEFAULT_CHANNELS = {"full": ("alpha", "beta", "p", "q", "r"), "truth": ("alpha", "beta", "p",
-                    "q", "r"), "alpha-psi": ("q", "r")}
-
 #: Process noise (1 sigma per sqrt(s)) of each estimator state, and of each disturbance.
 _Q_STATE = {E.VT: 2.0, E.ALPHA: 0.2 * DEG, E.BETA: 0.2 * DEG, E.P: 2.0 * DEG,
             E.Q: 2.0 * DEG, E.R: 2.0 * DEG, E.H: 5.0, E.PA: 2.0}
@@ -279,7 +256,7 @@ class Ukf:
         self._init_err = {}
         for k, v in (initial_error or {}).items():  # "alpha_deg": 3, "vt_fps": 30, ...
             name, _, unit = k.rpartition("_")
-            if name not in STATE_NAMES or unit not in ("deg", "dps", "fps", "ft", "pct"):
+            if name not in STATE_NAMES or unit not in ERROR_UNITS:
                 raise ValueError(f"ukf initial_error key {k!r}: a state name with its unit, "
                                  "e.g. alpha_deg, q_dps, vt_fps, h_ft")
             self._init_err[STATE_NAMES.index(name)] = float(v) * (DEG if unit in ("deg", "dps")
@@ -395,15 +372,9 @@ def _std_index(name: str, channels: tuple[str, ...]) -> int:
                          f"{', '.join(e.name.lower() for e in E)}, d_<channel>") from None
 
 
-def make(ctx) -> Ukf:
-    """Factory: the UKF for the context's sensor preset."""
-    opts = dict(ctx.options)
+def make(ctx: ControllerContext) -> Ukf:
+    """Factory: the UKF for the context's sensor preset (:class:`estimators.options.UkfOptions`)."""
+    o = UkfOptions.of(ctx.options)
     p = ctx.sensors
-    channels = tuple(opts.pop("disturbances", DEFAULT_CHANNELS.get(p.name, ("q", "r"))))
-    aero = opts.pop("aero", "tables")
-    init = opts.pop("initial_std", None)
-    err = opts.pop("initial_error", None)
-    if opts:
-        raise ValueError(f"unknown ukf option(s) {', '.join(sorted(opts))}; allowed: "
-                         "disturbances, aero, initial_std, initial_error")
-    return Ukf(ctx.period_s, p.measured, p.state_std, ctx.trim.x, channels, aero, init, err)
+    return Ukf(ctx.period_s, p.measured, p.state_std, ctx.trim.x, o.channels(p.name), o.aero,
+               o.initial_std, o.initial_error)

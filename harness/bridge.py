@@ -31,6 +31,7 @@ import numpy as np
 from aircraft.plant import PlantDiverged, PlantState, SurfaceLimits, Wind
 from aircraft.states import DEG, N_U, STATE_NAMES
 from core.interfaces import ControlInput, ControllerContext, Diagnostics
+from core.options import Options
 from core.reference import Maneuver, ReferenceSchedule
 from harness import faults, maneuvers, registry
 from harness.progress import bar
@@ -201,10 +202,13 @@ def maneuver_meta(man: Maneuver, schedule: ReferenceSchedule, vt_fps: float,
 @dataclass(frozen=True)
 class Checked:
     """What :func:`check_config` found: the maneuver as it will be flown (retargeted), the
-    estimator the run gets, the resolved numbers, the fault schedule (fresh: it has state)."""
+    estimator the run gets, the controller's and the estimator's options (checked), the
+    resolved numbers, the fault schedule (fresh: it has state)."""
 
     maneuver: Maneuver
     estimator: str
+    controller_options: Options
+    estimator_options: Options
     steps_per_control: int
     duration_s: float
     vt_fps: float
@@ -216,7 +220,8 @@ def check_config(cfg: RunConfig) -> Checked:
     """Everything :func:`run` checks before it builds anything (no plant, no trim): every name
     is registered, the numbers are allowed, the maneuver and fault files load, the retarget is
     within the plant's tables, and the maneuver, controller, plant, sensors and estimator fit
-    (:func:`harness.registry.check`). Raises ``ValueError`` naming the bad value.
+    (:func:`harness.registry.check`), and the controller's and the estimator's options are
+    theirs (:func:`harness.registry.options`). Raises ``ValueError`` naming the bad value.
     """
     for kind, name in (("plant", cfg.plant), ("controller", cfg.controller),
                        ("sensors", cfg.sensors), ("estimator", cfg.estimator)):
@@ -235,13 +240,17 @@ def check_config(cfg: RunConfig) -> Checked:
                              f"tables; allowed: {lo:g}..{hi:g} deg")
         man = man.with_target("alpha", cfg.target_deg * DEG)
     est = registry.check(man, cfg.controller, cfg.plant, cfg.sensors, cfg.estimator)
+    airframe = registry.plant_info(cfg.plant).airframe
+    copts = registry.options("controller", cfg.controller, cfg.controller_options, airframe)
+    eopts = registry.options("estimator", est, cfg.estimator_options, airframe)
+    copts = copts.with_disturbance(eopts.disturbance_estimated(cfg.sensors))
     duration = man.duration_s if cfg.duration_s is None else cfg.duration_s
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"duration {duration} s must be a positive number")
     vt = man.vt_fps if cfg.vt_fps is None else cfg.vt_fps
     alt = man.alt_ft if cfg.alt_ft is None else cfg.alt_ft
     fault = faults.load(cfg.fault) if cfg.fault else None
-    return Checked(man, est, k, duration, vt, alt, fault)
+    return Checked(man, est, copts, eopts, k, duration, vt, alt, fault)
 
 
 def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False) -> RunResult:
@@ -262,9 +271,9 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     trim = plant.trim(vt, alt)
     schedule = ReferenceSchedule(man, trim.x)
     ctx = ControllerContext(plant.info, trim, cfg.control_period_s, schedule, man, sensors.preset,
-                            dict(cfg.controller_options))
+                            checked.controller_options)
     controller = registry.build("controller", cfg.controller, ctx)
-    estimator = registry.build("estimator", est, replace(ctx, options=dict(cfg.estimator_options)))
+    estimator = registry.build("estimator", est, replace(ctx, options=checked.estimator_options))
 
     x_offset = initial_offset(cfg.initial_offset)
     # a plant refuses what it cannot apply (a moment disturbance on a linear model), or cannot

@@ -172,7 +172,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                        description="Fly one maneuver headless and write its MCAP log; then print "
                        "the run's summary (outcome, metrics per tracked signal and step, the "
                        "maneuver's criteria, limit violations, compute) and exit 3 if it "
-                       "aborted, 4 if a criterion failed.", epilog=EXIT_CODES)
+                       "aborted, 4 if a criterion failed.",
+                       epilog=_options_epilog() + "\n\n" + EXIT_CODES)
     p.add_argument("maneuver", help="shipped maneuver name (see `viper list`) or a .toml file")
     p.add_argument("--controller", default="lqr",
                    help=f"one of: {', '.join(names('controller'))}")
@@ -229,6 +230,49 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_run)
 
 
+def _options_epilog() -> str:
+    """Every controller's and estimator's options (``--option``, ``--estimator-option``), one
+    each: name = default (range or choices, unit): help; a variant's only where it differs."""
+    import dataclasses
+    import textwrap
+
+    from core.options import describe_lines
+    from harness import registry
+
+    lines = ["options (--option KEY=VALUE for the controller, --estimator-option for the "
+             "estimator; VALUE is JSON, e.g. N=30, q=[1, 10], solver=osqp):"]
+    airframes = sorted({registry.plant_info(p).airframe for p in registry.names("plant")})
+    for kind in ("controller", "estimator"):
+        shown: dict[type, str] = {}
+        for name in registry.names(kind):
+            cls = registry.options_class(kind, name)
+            over = ", ".join(f"{k} = {json.dumps(v)}" for k, v in
+                             registry.get(kind, name).defaults.items())
+            if cls in shown:
+                lines.append(f"  {kind} {name}: {shown[cls]}'s options"
+                             + (f", with {over}" if over else ""))
+                continue
+            base = next((c for c in cls.__mro__[1:] if c in shown), None)
+            body = describe_lines(cls, "    ")
+            head = f"  {kind} {name}:"
+            if base is not None:  # a variant: its own options beside its base's
+                own = {f.name for f in dataclasses.fields(cls)} - {
+                    f.name for f in dataclasses.fields(base)}
+                body = [ln for ln in body if ln.split()[0] in own]
+                head = f"  {kind} {name}: {shown[base]}'s options, and"
+            shown[cls] = name
+            lines.append(head + ("" if body or base else " none"))
+            lines += [textwrap.fill(ln, 100, subsequent_indent=" " * 8) for ln in body]
+            for af in airframes:
+                d = cls.defaults_for(af)
+                if d and base is None:
+                    lines.append(textwrap.fill(
+                        f"    on airframe {af}: " + ", ".join(f"{k} = {json.dumps(v)}"
+                                                         for k, v in d.items()), 100,
+                        subsequent_indent=" " * 8))
+    return "\n".join(lines)
+
+
 def cmd_run(a: argparse.Namespace) -> int:
     from aircraft.plant import Wind
     from harness.bridge import RunConfig, default_log_path, run
@@ -265,13 +309,6 @@ def cmd_run(a: argparse.Namespace) -> int:
         where = f"; the log up to then is in {cfg.out}" if Path(cfg.out).exists() else ""
         print(f"viper run: interrupted (Ctrl-C){where}", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except (TypeError, KeyError, IndexError, AttributeError) as e:
-        # raised while the controller or estimator was built from its options: a bad value
-        if not (cfg.controller_options or cfg.estimator_options):
-            raise
-        given = {**cfg.controller_options, **cfg.estimator_options}
-        raise UserError(f"options {json.dumps(given)} were refused ({type(e).__name__}: {e}); "
-                        f"see the options of {cfg.controller!r}") from None
     return _run_summary(res, a.quiet)
 
 

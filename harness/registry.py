@@ -26,6 +26,7 @@ from typing import Any
 
 from aircraft.plant import LATERAL_STATES, PlantInfo
 from aircraft.states import STATE_NAMES
+from core.options import Options
 from core.reference import Maneuver
 
 #: Kinds of entry, and how a message names each.
@@ -41,8 +42,9 @@ class Entry:
     """One registered thing. Only the fields of its kind are set.
 
     ``target`` is called with the entry's ``kwargs`` bound: a plant class (``dt_s=``), a
-    controller or estimator factory (a :class:`core.interfaces.ControllerContext`), the
-    sensors class (``seed=``), a sink class, a study's ``add_subcommand(subparsers)``.
+    controller or estimator factory (a :class:`core.interfaces.ControllerContext`, its
+    ``options`` an instance of the entry's ``options`` class), the sensors class (``seed=``),
+    a sink class, a study's ``add_subcommand(subparsers)``.
     """
 
     kind: str
@@ -56,11 +58,18 @@ class Entry:
     sensors: tuple[str, ...] = ()  # estimator: sensor presets it works with
     estimator: str = ""  # sensor preset: the estimator a run gets unless it names one
     kwargs: Mapping[str, Any] = field(default_factory=dict, hash=False)
+    #: controller, estimator: its options class, ``"module:Class"`` (a
+    #: :class:`core.options.Options`; imported only when used)
+    options: str = "core.options:NoOptions"
+    #: controller, estimator: option values over the class's defaults (a variant of a
+    #: component that is its options: ``smpc`` is ``nmpc`` with three scenarios)
+    defaults: Mapping[str, Any] = field(default_factory=dict, hash=False)
 
 
 _F16 = "f16-6dof"  # the JSBSim F-16 (aircraft.plant.PlantInfo.airframe)
 _F16_LONG = "f16-longitudinal"  # the dissertation's linear longitudinal model (2.4.1.1)
 _PITCH = "pitch"  # the 3-state pitch model (4.7)
+_NMPC = "controllers.nmpc_options:NmpcOptions"
 
 ENTRIES: dict[tuple[str, str], Entry] = {(e.kind, e.name): e for e in (
     # ------------------------------------------------------------------------------- plants
@@ -75,34 +84,41 @@ ENTRIES: dict[tuple[str, str], Entry] = {(e.kind, e.name): e for e in (
           "benchmarks)", "controllers.hold:make", tracks={ANY: ()}),
     Entry("controller", "lqr", "LQR with integral action on the plant linearised about trim, "
           "gain-scheduled", "controllers.lqr:make",
-          tracks={_F16: ("alpha", "beta", "phi", "vt")}, lateral=True),
+          tracks={_F16: ("alpha", "beta", "phi", "vt")}, lateral=True,
+          options="controllers.options:LqrOptions"),
     Entry("controller", "lmpc", "linear MPC with integral action (dissertation 1.5.1, 3.3), "
           "DAQP", "controllers.lmpc:make",
-          tracks={_F16: ("alpha",), _F16_LONG: ("alpha",), _PITCH: ("theta",)}),
+          tracks={_F16: ("alpha",), _F16_LONG: ("alpha",), _PITCH: ("theta",)},
+          options="controllers.options:LmpcOptions"),
     Entry("controller", "lmpc-fd", "linear MPC with time-varying fault detection and "
           "reconfiguration (ch. 3)", "controllers.lmpc:make",
-          tracks={_F16: ("alpha",), _F16_LONG: ("alpha",)}, kwargs={"fd": True}),
+          tracks={_F16: ("alpha",), _F16_LONG: ("alpha",)},
+          options="controllers.options:LmpcFdOptions"),
     Entry("controller", "blocking", "move-blocking linear MPC (ch. 4): strategy "
           "none|fixed|moving|lqr", "controllers.blocking:make",
-          tracks={_F16: ("alpha",), _F16_LONG: ("alpha",), _PITCH: ("theta",)}),
+          tracks={_F16: ("alpha",), _F16_LONG: ("alpha",), _PITCH: ("theta",)},
+          options="controllers.options:BlockingOptions"),
     Entry("controller", "nmpc", "offset-free nonlinear MPC (ch. 5) by real-time iteration, "
           "NN-surrogate aero, HPIPM or condensed DAQP", "controllers.nmpc:make",
-          tracks={_F16: ("alpha", "beta", "phi")}, lateral=True),
+          tracks={_F16: ("alpha", "beta", "phi")}, lateral=True, options=_NMPC),
     Entry("controller", "smpc", "offset-free scenario (multi-stage) NMPC (ch. 6): surface "
           "effectiveness and aero error scenarios, one QP for the tree", "controllers.nmpc:make",
-          tracks={_F16: ("alpha", "beta", "phi")}, lateral=True, kwargs={"smpc": True}),
+          tracks={_F16: ("alpha", "beta", "phi")}, lateral=True, options=_NMPC,
+          defaults={"scenarios": 3}),
     Entry("controller", "smpc-fd", "the scenario NMPC with the surface limits found by the "
           "chapter-3 fault detector (ch. 6.5)", "controllers.nmpc:make",
-          tracks={_F16: ("alpha", "beta", "phi")}, lateral=True,
-          kwargs={"smpc": True, "fd": True}),
+          tracks={_F16: ("alpha", "beta", "phi")}, lateral=True, options=_NMPC,
+          defaults={"scenarios": 3, "limits": "detected"}),
     Entry("controller", "replay", "replays a command time series open loop on the F-16 "
           "(options t_s, u, start_s; viper bound flies its optimum with it)",
-          "controllers.replay:make", tracks={_F16: ()}, lateral=True),
+          "controllers.replay:make", tracks={_F16: ()}, lateral=True,
+          options="controllers.options:ReplayOptions"),
     # --------------------------------------------------------------------------- estimators
     Entry("estimator", "passthrough", "the measurement is the estimate (needs every state "
           "measured)", "estimators.passthrough:make", sensors=("full", "truth")),
     Entry("estimator", "ukf", "unscented Kalman filter on the CasADi F-16 with disturbance "
-          "states (ch. 5)", "estimators.ukf:make", sensors=("full", "alpha-psi", "truth")),
+          "states (ch. 5)", "estimators.ukf:make", sensors=("full", "alpha-psi", "truth"),
+          options="estimators.options:UkfOptions"),
     # ----------------------------------------------------------------------- sensor presets
     Entry("sensors", "full", "air data, gyros, attitude, altitude, engine, surfaces; noisy",
           "aircraft.sensors:Sensors", estimator="passthrough", kwargs={"preset_name": "full"}),
@@ -165,6 +181,22 @@ def load(kind: str, name: str) -> Callable:
 def build(kind: str, name: str, *args: Any, **kwargs: Any) -> Any:
     """``load(kind, name)(*args, **kwargs)``: a plant, controller, estimator, sensors..."""
     return load(kind, name)(*args, **kwargs)
+
+
+def options_class(kind: str, name: str) -> type[Options]:
+    """A controller's or estimator's options class (imported now, its module only)."""
+    module, attr = get(kind, name).options.split(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def options(kind: str, name: str, given: Mapping[str, Any] | None, airframe: str) -> Options:
+    """A controller's or estimator's options: ``given`` (JSON-shaped, as ``--option`` gives
+    them) over the entry's ``defaults`` over the class's per-airframe defaults, checked
+    (:meth:`core.options.Options.from_dict`: ``ValueError`` naming the bad one)."""
+    e = get(kind, name)
+    cls = options_class(kind, name)
+    return cls.from_dict({**cls.defaults_for(airframe), **e.defaults, **(given or {})},
+                         name=name)
 
 
 def plant_info(name: str) -> PlantInfo:
@@ -269,9 +301,11 @@ def describe() -> dict[str, dict[str, dict[str, Any]]]:
                      lateral=info.lateral, alpha_range_deg=info.alpha_range_deg)
         elif kind == "controller":
             d.update(tracks=controller_tracks(name), lateral=e.lateral,
-                     estimators=list(e.estimators) or "any")
+                     estimators=list(e.estimators) or "any",
+                     options=options_class(kind, name).describe(), defaults=dict(e.defaults))
         elif kind == "estimator":
-            d.update(sensors=list(e.sensors))
+            d.update(sensors=list(e.sensors), options=options_class(kind, name).describe(),
+                     defaults=dict(e.defaults))
         elif kind == "sensors":
             d.update(estimator=e.estimator,
                      estimator_available=("estimator", e.estimator) in ENTRIES)

@@ -13,7 +13,8 @@ import pytest
 from aircraft.plant import SurfaceLimits
 from aircraft.states import DEG, N_G, S, U, gravity_direction, to_gravity_form
 from controllers import target as tgt
-from controllers.nmpc import Nmpc, NmpcOptions
+from controllers.nmpc import Nmpc
+from controllers.nmpc_options import NmpcOptions
 from controllers.rti import CondensedQp, Problem, Shape, StructuredQp
 from core.interfaces import ControlInput
 from core.prediction import build

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controllers.nmpc import SCENARIO_SETS, NmpcOptions, scenario_set
+from controllers.nmpc_options import SCENARIO_SETS, NmpcOptions, scenario_set
 from controllers.rti import scenario_tree
 from harness.bridge import RunConfig, run
 from harness.log import read_run

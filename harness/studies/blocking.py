@@ -138,11 +138,11 @@ def summarise(log: Path, label: str, signal: str) -> RunSummary:
 def solver_name(log: Path) -> str:
     """The QP solver a run used: its controller option, else lmpc's default (from the log's
     run configuration and the code of this build)."""
-    from controllers.lmpc import LmpcOptions
+    from controllers.options import LmpcOptions
     from harness.log import read_metadata
 
     opts = read_metadata(log).get("run", {}).get("controller_options", {}) or {}
-    return str(opts.get("solver", getattr(LmpcOptions(), "solver", "osqp")))
+    return str(opts.get("solver", LmpcOptions().solver))
 
 
 @dataclass(frozen=True)
@@ -218,7 +218,7 @@ def reproduce(out_dir: Path = Path("logs/blocking"), e_th: float = 1e-3,
               backend: str = "inline", workers: int | None = None) -> list[RunSummary]:
     """Fly section 4.4's three strategies (and the unblocked MPC), print, plot, return."""
     from controllers.blocking import fixed_blocking_matrix, matrix_to_blocks
-    from controllers.lmpc import AIRFRAME_DEFAULTS
+    from controllers.options import AIRFRAME_DEFAULTS
 
     out_dir.mkdir(parents=True, exist_ok=True)
     cases = [Case("pitch", "pitch-step", {"strategy": strat, "e_th": e_th, **(options or {})},

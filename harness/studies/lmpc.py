@@ -67,6 +67,16 @@ TUNING = {
            "delay_s": 0.5},
 }
 
+
+def options_for(controller: str, options: dict | None = None) -> dict:
+    """A run's controller options: ``options`` (default :data:`TUNING`), its fault
+    detector's (``fd``) only for ``lmpc-fd``, the one with a detector."""
+    out = dict(options or TUNING)
+    if controller != "lmpc-fd":
+        out.pop("fd", None)
+    return out
+
+
 #: The time-varying elevator stall load used on the linear model (chapter 3).
 STALL_TOML = (faults.SHIPPED_DIR / "elevator-stall-linear.toml").read_text()
 
@@ -90,7 +100,7 @@ def fly(case: str, controller: str, fault_path: Path | None, out_dir: Path,
         maneuver="pullup", controller=controller, plant="linear",
         target_deg=alpha0_deg + ALPHA_STEP_DEG, sensors="truth",
         fault=None if fault_path is None else str(fault_path), plant_rate_hz=PLANT_RATE_HZ,
-        control_period_s=TS_S, controller_options=dict(options or TUNING),
+        control_period_s=TS_S, controller_options=options_for(controller, options),
         out=out_dir / f"{case}.mcap",
     )
     res = run(cfg)
@@ -347,7 +357,8 @@ def detection_sweep(out_dir: Path = Path("logs/lmpc/detection"), n_faulty: int =
         configs.append({"maneuver": "pullup", "controller": "lmpc", "plant": "linear",
                         "target_deg": alpha0_deg + ALPHA_STEP_DEG, "sensors": "full",
                         "seed": i, "fault": None if fault is None else str(fault),
-                        "control_period_s": TS_S, "controller_options": dict(TUNING)})
+                        "control_period_s": TS_S,
+                        "controller_options": options_for("lmpc")})
     print(f"fault detection: {n_faulty} seeded stall loads and {n_free} fault-free runs "
           f"({backend}), logs in {out_dir / 'runs'}", flush=True)
     res = run_campaign(configs, backend=backend, workers=workers, out=out_dir,
