@@ -48,7 +48,8 @@ if str(REPO) not in sys.path:
 from aircraft.plant import SurfaceLimits  # noqa: E402
 from aircraft.sensors import Measurement  # noqa: E402
 from controllers.nmpc import Nmpc  # noqa: E402
-from controllers.nmpc_options import NmpcOptions  # noqa: E402
+from controllers.nmpc_options import NmpcOptions, blocks_for  # noqa: E402
+from core.channels import Disturbance  # noqa: E402
 from core.interfaces import ControlInput  # noqa: E402
 from harness.bridge import RunConfig, run  # noqa: E402
 from harness.log import read_run  # noqa: E402
@@ -79,12 +80,12 @@ def record(out: Path, maneuver: str = "pullup", controller: str = "nmpc"
     meta = log.metadata["run"]
     u_trim = np.asarray(meta["trim_u"], float)
     ex = c["estimator_extra"]
-    dkeys = [k for k in ex if k.startswith("d_")]
+    channels = tuple(k[2:] for k in ex if k.startswith("d_"))  # the UKF's estimates
     inputs, meas = [], []
     u_prev = u_trim
     for k, t in enumerate(c["t_s"]):
         ref = {n: float(v[k]) for n, v in c["ref"].items()}
-        dist = {dk[2:]: float(ex[dk][k]) for dk in dkeys}
+        dist = Disturbance(channels, np.array([ex[f"d_{ch}"][k] for ch in channels]))
         surf = np.asarray(c["meas_surfaces"][k], float)
         inputs.append(ControlInput(float(t), np.asarray(c["x_hat"][k], float), surf, ref,
                                    np.asarray(u_prev, float), SurfaceLimits(), dist))
@@ -92,13 +93,15 @@ def record(out: Path, maneuver: str = "pullup", controller: str = "nmpc"
         meas.append(Measurement(float(t), mx, surf))
         u_prev = np.asarray(c["u_cmd"][k], float)
     return inputs, meas, {"u_trim": u_trim, "x_trim": np.asarray(meta["trim_x"], float),
-                          "wall_s": res.wall_s}
+                          "wall_s": res.wall_s, "channels": channels}
 
 
 def replay(opts: dict, inputs: list[ControlInput], u_trim: np.ndarray, vt: float,
            stride: int = 1, desc: str = "") -> dict:
-    """One contender over the recorded inputs: wall/CPU per step and the logged split."""
-    c = Nmpc(NmpcOptions.from_dict(opts), 0.02, u_trim, vt)
+    """One contender over the recorded inputs: wall/CPU per step and the logged split (the
+    disturbance read in every channel the recording's UKF estimated)."""
+    channels = list(inputs[0].disturbance.channels)
+    c = Nmpc(NmpcOptions.from_dict({"disturbances": channels, **opts}), 0.02, u_trim, vt)
     wall, cpu, lin, qp, status = [], [], [], [], []
     idx = range(0, len(inputs), stride)
     for i in progress(idx, desc, unit="step"):
@@ -142,7 +145,7 @@ def ukf_steps(meas: list[Measurement], inputs: list[ControlInput], x_trim: np.nd
 
 def whole_runs(tmp: Path, repeats: int) -> dict:
     out = {}
-    for name, est, sens in (("nmpc+ukf", "ukf", "full"), ("nmpc", None, "truth")):
+    for name, est, sens in (("nmpc+ukf", "ukf", "full"), ("nmpc", "passthrough", "truth")):
         walls = []
         for i in range(repeats):
             cfg = RunConfig(maneuver="pullup", controller="nmpc", sensors=sens, estimator=est,
@@ -192,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
         r["cpu_ratio_to_ours"] = r["cpu_median_ms"] / ours["cpu_median_ms"]
     sweep = {}
     for N in a.horizons:
-        blocks = _blocks(N)
+        blocks = blocks_for(N)
         sweep[N] = replay({"N": N, "dt_s": 1.0 / N, "blocks": blocks}, inputs, u_trim, vt,
                           desc=f"N = {N}")
         sweep[N].pop("wall")
@@ -210,14 +213,6 @@ def main(argv: list[str] | None = None) -> int:
     print(md)
     print(f"wrote {out / 'nmpc.json'} and {out / 'nmpc.md'}")
     return 0
-
-
-def _blocks(N: int) -> tuple[int, ...]:
-    """The default blocks (1, 1, 1, 2, 2, 3, 4, 6) of N = 20, scaled to N intervals."""
-    base = np.array([1, 1, 1, 2, 2, 3, 4, 6], float) * N / 20.0
-    b = np.maximum(1, np.round(base)).astype(int)
-    b[-1] += N - b.sum()
-    return tuple(int(x) for x in b)
 
 
 def _meta(argv: list[str] | None) -> dict:

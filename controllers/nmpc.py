@@ -85,6 +85,7 @@ class Nmpc:
         self.vt_ref = float(vt_ref_fps)
         self.channels = opts.model_channels
         self._read = [self.channels.index(c) for c in opts.read]
+        self._d = np.zeros(len(self.channels))
         self.model = model or build(opts.aero, tuple(CHANNELS[c] for c in self.channels),
                                     opts.integrator)
         N = opts.N
@@ -330,9 +331,9 @@ class Nmpc:
 
     def _disturbance(self, inp: ControlInput) -> np.ndarray:
         """The model's disturbance: the estimate in the channels read, zero in the rest."""
-        d = np.zeros(len(self.channels))
-        for i, c in zip(self._read, self.o.read, strict=True):
-            d[i] = inp.disturbance[c]
+        d = self._d.copy()
+        if self._read:
+            d[self._read] = inp.disturbance.pick(self.o.read)
         return d
 
     def _shifted(self, xi0: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -7,12 +7,13 @@ report, the reference and the command it gave last. That keeps the co-sim honest
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
 from aircraft.plant import PlantInfo, SurfaceLimits, Trim
 from aircraft.sensors import Measurement, SensorPreset
+from core.channels import NO_DISTURBANCE, Disturbance
 from core.options import NoOptions, Options
 from core.reference import Maneuver, ReferenceSchedule
 
@@ -29,8 +30,9 @@ class ControlInput:
     #: the surface limits in force as the actuators report them (None: not reported); a
     #: controller may hold them, or its nominal ones and detect faults itself (chapter 3)
     limits: SurfaceLimits | None = None
-    #: what the estimator finds the model missing, by channel (e.g. "q": rad/s^2 on q_dot)
-    disturbance: dict[str, float] = field(default_factory=dict)
+    #: what the estimator finds the model missing, by channel (:mod:`core.channels`: "q" is
+    #: rad/s^2 on q_dot), as it estimated it this step
+    disturbance: Disturbance = NO_DISTURBANCE
 
 
 @dataclass
@@ -55,16 +57,23 @@ class Controller(Protocol):
         ...
 
 
+class EstimatorOutput(NamedTuple):
+    """What an estimator returns each step (a NamedTuple: one is made every control step)."""
+
+    x_hat: np.ndarray  # (N_X,) the state estimate at the measurement's time
+    #: what it finds the model missing, for offset-free control (dissertation 5.5):
+    #: :data:`core.channels.NO_DISTURBANCE` if it estimates none
+    disturbance: Disturbance
+    diagnostics: Diagnostics
+
+
 class Estimator(Protocol):
     """Turns measurements (and the commands applied) into a full state estimate."""
 
     name: str
-    #: what it finds the model missing after its last step, by channel (e.g. "q": rad/s^2
-    #: added to q_dot), for offset-free control (dissertation 5.5); empty if it estimates none
-    disturbance: dict[str, float]
 
-    def step(self, meas: Measurement, u_applied: np.ndarray) -> tuple[np.ndarray, Diagnostics]:
-        """Return the state estimate (N_X,) at ``meas.t_s``."""
+    def step(self, meas: Measurement, u_applied: np.ndarray) -> EstimatorOutput:
+        """The estimate at ``meas.t_s``, its disturbance estimate and its account."""
         ...
 
 

@@ -7,20 +7,20 @@ import numpy as np
 
 from aircraft.sensors import Measurement
 from aircraft.states import STATE_NAMES
-from core.interfaces import ControllerContext, Diagnostics
+from core.channels import NO_DISTURBANCE
+from core.interfaces import ControllerContext, Diagnostics, EstimatorOutput
 
 
 class Passthrough:
     """The measured state is the estimate; refuses a preset that leaves states unmeasured."""
 
     name = "passthrough"
-    disturbance: dict[str, float] = {}  # noqa: RUF012 - read-only, shared
     #: It has nothing to report, so one account serves every step (it is on the bridge's hot
     #: path: a new Diagnostics costs ~0.4 us a step)
     _nothing = Diagnostics()
 
-    def step(self, meas: Measurement, u_applied: np.ndarray) -> tuple[np.ndarray, Diagnostics]:
-        return meas.x, self._nothing
+    def step(self, meas: Measurement, u_applied: np.ndarray) -> EstimatorOutput:
+        return EstimatorOutput(meas.x, NO_DISTURBANCE, self._nothing)
 
 
 def make(ctx: ControllerContext) -> Passthrough:

@@ -35,9 +35,9 @@ from scipy.linalg import cholesky
 
 from aircraft import actuators
 from aircraft.states import DEG, N_G, N_U, N_X, STATE_NAMES, G, S, U
-from core.channels import CHANNELS
+from core.channels import CHANNELS, Disturbance
 from core.codegen import Buffered, compiled
-from core.interfaces import ControllerContext, Diagnostics, Measurement
+from core.interfaces import ControllerContext, Diagnostics, EstimatorOutput, Measurement
 from core.prediction import build
 from estimators.options import ERROR_UNITS, UkfOptions
 from estimators.ukf_state import N_E, E
@@ -268,7 +268,6 @@ class Ukf:
         self.gated = 0
         self._pos: np.ndarray | None = None
         self._psi = 0.0
-        self.disturbance: dict[str, float] = {c: 0.0 for c in self.channels}
 
     def _start(self, meas: Measurement) -> None:
         """First estimate: the measured states, the trim's for the rest."""
@@ -307,7 +306,7 @@ class Ukf:
                 cols.append(sigmas[:, _E_OF[m]])
         return np.stack(cols, axis=1)
 
-    def step(self, meas: Measurement, u_applied: np.ndarray) -> tuple[np.ndarray, Diagnostics]:
+    def step(self, meas: Measurement, u_applied: np.ndarray) -> EstimatorOutput:
         t0 = time.perf_counter()
         pos_now = np.asarray(meas.surfaces)[list(actuators.SURFACES)]
         if not self._started:
@@ -342,7 +341,6 @@ class Ukf:
                       (S.Q, E.Q), (S.R, E.R), (S.H, E.H), (S.PA, E.PA)):
             x[s] = e[ei]
         x[S.PHI], x[S.THETA], x[S.PSI] = eul[0], eul[1], self._psi
-        self.disturbance = {c: float(e[N_E + j]) for j, c in enumerate(self.channels)}
         y = self.f.y
         nis = float(y @ self.f.SI @ y)
         sd = np.sqrt(np.maximum(np.diag(self.f.P), 0.0))
@@ -355,7 +353,8 @@ class Ukf:
         for j, c in enumerate(self.channels):
             extra[f"d_{c}"] = float(e[N_E + j])
             extra[f"sd_d_{c}"] = float(sd[N_E + j])
-        return x, Diagnostics(solve_time_s=time.perf_counter() - t0, extra=extra)
+        return EstimatorOutput(x, Disturbance(self.channels, e[N_E:].copy()),
+                               Diagnostics(solve_time_s=time.perf_counter() - t0, extra=extra))
 
 
 _E_OF = {S.VT: E.VT, S.ALPHA: E.ALPHA, S.BETA: E.BETA, S.P: E.P, S.Q: E.Q, S.R: E.R,

@@ -51,7 +51,7 @@ class RunConfig:
     """Everything that defines a run. Times in s, speeds in ft/s, altitudes in ft."""
 
     maneuver: str = "pullup"
-    controller: str = "lqr"
+    controller: str = registry.DEFAULT_CONTROLLER
     plant: str = "jsbsim"
     duration_s: float | None = None  # None: the maneuver's own
     vt_fps: float | None = None  # None: the maneuver's trim condition
@@ -60,7 +60,7 @@ class RunConfig:
     seed: int = 0
     fault: str | None = None
     sensors: str = "full"
-    estimator: str | None = None  # None: the preset's default
+    estimator: str | None = None  # None: the controller's, else the sensor preset's
     plant_rate_hz: float = 100.0
     control_period_s: float = 0.02
     realtime: bool = False
@@ -243,7 +243,7 @@ def check_config(cfg: RunConfig) -> Checked:
     airframe = registry.plant_info(cfg.plant).airframe
     copts = registry.options("controller", cfg.controller, cfg.controller_options, airframe)
     eopts = registry.options("estimator", est, cfg.estimator_options, airframe)
-    copts = copts.with_disturbance(eopts.disturbance_estimated(cfg.sensors))
+    copts = registry.pair(cfg.controller, copts, est, eopts, cfg.sensors)
     duration = man.duration_s if cfg.duration_s is None else cfg.duration_s
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"duration {duration} s must be a positive number")
@@ -322,10 +322,10 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
                 c0 = clock()
                 meas = sensors.measure(state)
                 e0 = clock()
-                x_hat, ediag = estimator.step(meas, u_hold)
+                x_hat, dist, ediag = estimator.step(meas, u_hold)
                 e1 = clock()
                 inp = ControlInput(t, x_hat, meas.surfaces, schedule.at(t), u_hold.copy(),
-                                   lim, estimator.disturbance)
+                                   lim, dist)
                 c1 = clock()
                 u_new, diag = controller.step(inp)
                 c2 = clock()

@@ -166,7 +166,7 @@ def _options(pairs: list[tuple[str, Any]] | None, flag: str) -> dict[str, Any]:
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
-    from harness.registry import names
+    from harness.registry import DEFAULT_CONTROLLER, names
 
     p = sub.add_parser("run", help="fly a maneuver headless, write its MCAP log, print a summary",
                        description="Fly one maneuver headless and write its MCAP log; then print "
@@ -175,7 +175,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                        "aborted, 4 if a criterion failed.",
                        epilog=_options_epilog() + "\n\n" + EXIT_CODES)
     p.add_argument("maneuver", help="shipped maneuver name (see `viper list`) or a .toml file")
-    p.add_argument("--controller", default="lqr",
+    p.add_argument("--controller", default=DEFAULT_CONTROLLER,
                    help=f"one of: {', '.join(names('controller'))}")
     p.add_argument("--plant", default="jsbsim", help=f"one of: {', '.join(names('plant'))}")
     p.add_argument("--out", type=Path,
@@ -194,7 +194,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                    "(default: none)")
     p.add_argument("--sensors", default="full", help=f"one of: {', '.join(names('sensors'))}")
     p.add_argument("--estimator", help=f"one of: {', '.join(names('estimator'))} (default: the "
-                   "sensor preset's, see `viper list`)")
+                   "controller's, else the sensor preset's: see `viper list`)")
     p.add_argument("--option", type=_key_value, action="append", metavar="KEY=VALUE",
                    help="a controller option (repeatable; VALUE is JSON if it parses, else a "
                    "string), e.g. --option N=30 --option solver=daqp")
@@ -334,8 +334,11 @@ def _run_summary(res: Any, quiet: bool) -> int:
         return code
     rt = f", {res.deadline_misses} deadline misses" if log.metadata.get("run", {}).get(
         "realtime") else ""
+    run = log.metadata.get("run", {})
     print(f"log: {res.log_path}  ({res.plant_steps} plant steps, {res.control_steps} control "
           f"steps, {res.wall_s:.2f} s wall{rt})")
+    print(f"flown: {run.get('controller')} with the {run.get('estimator_used')} estimator on "
+          f"{run.get('plant')}, sensors {run.get('sensors')}")
     print(table([log], [m]))
     print(verdict(log, m))
     return code
@@ -567,14 +570,17 @@ def _fits(section: str, d: dict) -> str:
         return f"steers {', '.join(d['steers'])}; flown by: {flown or 'nothing registered'}"
     if section == "controllers":
         if not any(d["tracks"].values()):
-            return "any plant; tracks nothing (flies open loop)"
+            est = f"; estimator {d['estimator']}" if d["estimator"] else ""
+            return f"on {', '.join(d['tracks'])}; tracks nothing (flies open loop){est}"
         by_t: dict[tuple[str, ...], list[str]] = {}
         for p, t in d["tracks"].items():
             by_t.setdefault(tuple(t), []).append(p)
         on = "; ".join(f"{', '.join(t)} on {', '.join(ps)}" for t, ps in by_t.items())
-        return f"tracks {on}; " + ("lateral" if d["lateral"] else "longitudinal only")
+        est = f"; estimator {d['estimator']}" if d["estimator"] else ""
+        return f"tracks {on}; " + ("lateral" if d["lateral"] else "longitudinal only") + est
     if section == "estimators":
-        return f"sensor presets: {', '.join(d['sensors'])}"
+        af = "" if d["airframes"] == "any" else f"; airframe {', '.join(d['airframes'])}"
+        return f"sensor presets: {', '.join(d['sensors'])}{af}"
     if section == "plants":
         states = "every state" if len(d["states"]) == len(STATE_NAMES) else ", ".join(d["states"])
         rng = d["alpha_range_deg"]

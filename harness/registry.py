@@ -32,6 +32,9 @@ from core.reference import Maneuver
 #: Kinds of entry, and how a message names each.
 KINDS = {"plant": "plant", "controller": "controller", "estimator": "estimator",
          "sensors": "sensor preset", "sink": "sink", "study": "study"}
+#: The controller a run flies unless it names one: the design's system, the NMPC (with its
+#: UKF, :func:`estimator_for`).
+DEFAULT_CONTROLLER = "nmpc"
 #: In a controller's ``tracks``: designs for any airframe (tracking nothing, e.g. ``hold``).
 ANY = "*"
 _LATERAL = frozenset(STATE_NAMES[s] for s in LATERAL_STATES)
@@ -56,7 +59,10 @@ class Entry:
     lateral: bool = False  # controller: commands aileron and rudder
     estimators: tuple[str, ...] = ()  # controller: estimators it works with (empty: any)
     sensors: tuple[str, ...] = ()  # estimator: sensor presets it works with
-    estimator: str = ""  # sensor preset: the estimator a run gets unless it names one
+    airframes: tuple[str, ...] = ()  # estimator: airframes its model is of (empty: any)
+    #: controller: the estimator it flies with unless the run names one (empty: the sensor
+    #: preset's); sensor preset: the estimator a run gets unless it or its controller names one
+    estimator: str = ""
     kwargs: Mapping[str, Any] = field(default_factory=dict, hash=False)
     #: controller, estimator: its options class, ``"module:Class"`` (a
     #: :class:`core.options.Options`; imported only when used)
@@ -81,7 +87,8 @@ ENTRIES: dict[tuple[str, str], Entry] = {(e.kind, e.name): e for e in (
           "aircraft.pitch_plant:PitchPlant"),
     # -------------------------------------------------------------------------- controllers
     Entry("controller", "hold", "holds the trim command (a do-nothing controller, for "
-          "benchmarks)", "controllers.hold:make", tracks={ANY: ()}),
+          "benchmarks)", "controllers.hold:make", tracks={ANY: ()}, estimator="passthrough",
+          estimators=("passthrough",)),
     Entry("controller", "lqr", "LQR with integral action on the plant linearised about trim, "
           "gain-scheduled", "controllers.lqr:make",
           tracks={_F16: ("alpha", "beta", "phi", "vt")}, lateral=True,
@@ -100,25 +107,27 @@ ENTRIES: dict[tuple[str, str], Entry] = {(e.kind, e.name): e for e in (
           options="controllers.options:BlockingOptions"),
     Entry("controller", "nmpc", "offset-free nonlinear MPC (ch. 5) by real-time iteration, "
           "NN-surrogate aero, HPIPM or condensed DAQP", "controllers.nmpc:make",
-          tracks={_F16: ("alpha", "beta", "phi")}, lateral=True, options=_NMPC),
+          tracks={_F16: ("alpha", "beta", "phi")}, lateral=True, options=_NMPC,
+          estimator="ukf"),
     Entry("controller", "smpc", "offset-free scenario (multi-stage) NMPC (ch. 6): surface "
           "effectiveness and aero error scenarios, one QP for the tree", "controllers.nmpc:make",
           tracks={_F16: ("alpha", "beta", "phi")}, lateral=True, options=_NMPC,
-          defaults={"scenarios": 3}),
+          defaults={"scenarios": 3}, estimator="ukf"),
     Entry("controller", "smpc-fd", "the scenario NMPC with the surface limits found by the "
           "chapter-3 fault detector (ch. 6.5)", "controllers.nmpc:make",
           tracks={_F16: ("alpha", "beta", "phi")}, lateral=True, options=_NMPC,
-          defaults={"scenarios": 3, "limits": "detected"}),
+          defaults={"scenarios": 3, "limits": "detected"}, estimator="ukf"),
     Entry("controller", "replay", "replays a command time series open loop on the F-16 "
           "(options t_s, u, start_s; viper bound flies its optimum with it)",
           "controllers.replay:make", tracks={_F16: ()}, lateral=True,
-          options="controllers.options:ReplayOptions"),
+          options="controllers.options:ReplayOptions", estimator="passthrough",
+          estimators=("passthrough",)),
     # --------------------------------------------------------------------------- estimators
     Entry("estimator", "passthrough", "the measurement is the estimate (needs every state "
           "measured)", "estimators.passthrough:make", sensors=("full", "truth")),
     Entry("estimator", "ukf", "unscented Kalman filter on the CasADi F-16 with disturbance "
           "states (ch. 5)", "estimators.ukf:make", sensors=("full", "alpha-psi", "truth"),
-          options="estimators.options:UkfOptions"),
+          airframes=(_F16,), options="estimators.options:UkfOptions"),
     # ----------------------------------------------------------------------- sensor presets
     Entry("sensors", "full", "air data, gyros, attitude, altitude, engine, surfaces; noisy",
           "aircraft.sensors:Sensors", estimator="passthrough", kwargs={"preset_name": "full"}),
@@ -260,34 +269,68 @@ def _what_works(man: Maneuver, controller: str, plant: str) -> str:
                                            for p, cs in by_plant.items())
 
 
+def estimator_for(controller: str, sensors: str, estimator: str | None = None) -> str:
+    """The estimator a run flies with: ``estimator`` if it names one, else the controller's
+    (``nmpc`` flies with the UKF whatever the sensors), else the sensor preset's."""
+    return estimator or get("controller", controller).estimator or get("sensors",
+                                                                        sensors).estimator
+
+
 def check(man: Maneuver, controller: str, plant: str, sensors: str,
           estimator: str | None = None) -> str:
     """Refuse a combination that cannot fly, with one line naming what would; return the
-    estimator the run gets (``estimator``, or the sensor preset's default).
+    estimator the run gets (:func:`estimator_for`).
 
-    Checked: every name is registered; the sensor preset's estimator exists and works with
-    the preset; the controller works with that estimator; the plant models every signal the
-    maneuver steers; the controller has a design model for the plant's airframe and tracks
-    every steered signal there (unless it tracks nothing at all: ``hold``).
+    Checked: every name is registered; the plant models every signal the maneuver steers; the
+    controller has a design model for the plant's airframe and tracks every steered signal
+    there (unless it tracks nothing at all: ``hold``); the estimator exists, works with the
+    sensor preset, models the plant's airframe, and is one the controller works with (one
+    that reads no estimate, ``hold``, ``replay``, takes only the passthrough). Whether the
+    estimator estimates the disturbance the controller reads is :func:`pair`'s to check.
     """
-    c, s = get("controller", controller), get("sensors", sensors)
+    c = get("controller", controller)
+    get("sensors", sensors)  # an unknown preset is refused here, by name
     info = plant_info(plant)
-    est = estimator or s.estimator
+    why = _misfit(man, c, plant, info)
+    if why is not None:
+        raise ValueError(f"{why}; {_what_works(man, controller, plant)}")
+    est = estimator_for(controller, sensors, estimator)
     if estimator is None and ("estimator", est) not in ENTRIES:
-        raise ValueError(f"sensor preset {sensors!r} needs the {est!r} estimator, which this "
-                         f"build does not have; estimators: {', '.join(names('estimator'))} "
-                         "(use --sensors full or truth)")
+        whose = f"controller {controller!r}" if c.estimator else f"sensor preset {sensors!r}"
+        raise ValueError(f"{whose} needs the {est!r} estimator, which this build does not "
+                         f"have; estimators: {', '.join(names('estimator'))}")
     e = get("estimator", est)
     if sensors not in e.sensors:
         raise ValueError(f"estimator {est!r} does not work with sensor preset {sensors!r}; it "
                          f"works with: {', '.join(e.sensors)}")
+    if e.airframes and info.airframe not in e.airframes:
+        raise ValueError(f"estimator {est!r} models airframe {', '.join(e.airframes)} only, not "
+                         f"plant {plant!r} (airframe {info.airframe}); allowed there: "
+                         + ", ".join(f"--estimator {n}" for n in names("estimator")
+                                     if not get("estimator", n).airframes
+                                     or info.airframe in get("estimator", n).airframes))
     if c.estimators and est not in c.estimators:
         raise ValueError(f"controller {controller!r} does not work with estimator {est!r}; it "
                          f"works with: {', '.join(c.estimators)}")
-    why = _misfit(man, c, plant, info)
-    if why is not None:
-        raise ValueError(f"{why}; {_what_works(man, controller, plant)}")
     return est
+
+
+def pair(controller: str, copts: Options, estimator: str, eopts: Options,
+         sensors: str) -> Options:
+    """The controller's options with the disturbance channels it reads resolved to what the
+    estimator estimates with these sensors (where it asked for every one); refused in one line
+    when it asks for one the estimator does not estimate."""
+    estimated = eopts.disturbance_estimated(sensors)
+    asked = copts.disturbance_asked()
+    missing = [ch for ch in asked or () if ch not in estimated]
+    if missing:
+        raise ValueError(f"controller {controller!r} reads the disturbance channel(s) "
+                         f"{', '.join(missing)} (option disturbances), which estimator "
+                         f"{estimator!r} does not estimate with sensor preset {sensors!r} (it "
+                         f"estimates: {', '.join(estimated) or 'none'}); allowed: disturbances "
+                         f"within those, or an estimator that estimates them (ukf, "
+                         "--estimator-option disturbances=[...])")
+    return copts.with_disturbance(estimated)
 
 
 def describe() -> dict[str, dict[str, dict[str, Any]]]:
@@ -301,10 +344,11 @@ def describe() -> dict[str, dict[str, dict[str, Any]]]:
                      lateral=info.lateral, alpha_range_deg=info.alpha_range_deg)
         elif kind == "controller":
             d.update(tracks=controller_tracks(name), lateral=e.lateral,
-                     estimators=list(e.estimators) or "any",
+                     estimators=list(e.estimators) or "any", estimator=e.estimator or None,
                      options=options_class(kind, name).describe(), defaults=dict(e.defaults))
         elif kind == "estimator":
-            d.update(sensors=list(e.sensors), options=options_class(kind, name).describe(),
+            d.update(sensors=list(e.sensors), airframes=list(e.airframes) or "any",
+                     options=options_class(kind, name).describe(),
                      defaults=dict(e.defaults))
         elif kind == "sensors":
             d.update(estimator=e.estimator,

@@ -8,7 +8,8 @@ from __future__ import annotations
 import numpy as np
 
 from aircraft.states import U
-from core.interfaces import ControlInput, Diagnostics
+from core.channels import NO_DISTURBANCE
+from core.interfaces import ControlInput, Diagnostics, EstimatorOutput
 
 
 class _Scripted:
@@ -42,7 +43,6 @@ class _ReportingEstimator:
     counter in ``extra`` and, at ``at_s``, an event."""
 
     name = "reporting"
-    disturbance: dict[str, float] = {}  # noqa: RUF012
 
     def __init__(self, at_s: float) -> None:
         self.at_s, self.n = at_s, 0
@@ -51,8 +51,9 @@ class _ReportingEstimator:
         self.n += 1
         events = [("estimator_reset", f"reset at {meas.t_s:.2f} s")] if (
             abs(meas.t_s - self.at_s) < 1e-9) else []
-        return meas.x, Diagnostics(status="ok" if meas.t_s < self.at_s else "reset",
-                                   extra={"steps": float(self.n)}, events=events)
+        return EstimatorOutput(meas.x, NO_DISTURBANCE, Diagnostics(
+            status="ok" if meas.t_s < self.at_s else "reset", extra={"steps": float(self.n)},
+            events=events))
 
 
 def make_estimator(at_s: float):

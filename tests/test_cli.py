@@ -28,7 +28,7 @@ def _run(argv: list[str]) -> tuple[int, str]:
 def pullup(tmp_path_factory):
     """The README's run: the pull-up with the LQR, its log and its printed summary."""
     out = tmp_path_factory.mktemp("cli") / "pullup.mcap"
-    code, text = _run(["run", "pullup", "--out", str(out), "--seed", "1"])
+    code, text = _run(["run", "pullup", "--controller", "lqr", "--out", str(out), "--seed", "1"])
     assert code == 0, text
     return out, text
 
@@ -38,7 +38,8 @@ def herbst(tmp_path_factory):
     """The Herbst reversal with the LQR and the aileron stuck from 3 s: without roll control it
     cannot roll out (final |phi| far beyond the 10 deg criterion)."""
     out = tmp_path_factory.mktemp("cli") / "herbst.mcap"
-    code, text = _run(["run", "herbst", "--out", str(out), "--fault", "aileron-stuck"])
+    code, text = _run(["run", "herbst", "--controller", "lqr", "--out", str(out), "--fault",
+                       "aileron-stuck"])
     return out, code, text
 
 
@@ -276,7 +277,7 @@ def test_help_shows_every_default_and_the_exit_codes(capsys):
         main(["run", "--help"])
     assert e.value.code == 0
     text = " ".join(capsys.readouterr().out.split())
-    for default in ("(default: lqr)", "(default: jsbsim)", "(default: 0)", "(default: full)",
+    for default in ("(default: nmpc)", "(default: jsbsim)", "(default: 0)", "(default: full)",
                     "(default: 100.0)", "(default: 0.02)", "(default: the maneuver's"):
         assert default in text, default
     assert "exit codes:" in text and "4 viper run, viper metrics: a criterion" in text

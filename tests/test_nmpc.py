@@ -85,7 +85,8 @@ def test_offset_free_removes_the_offset_a_plain_nmpc_keeps(tmp_path):
 
 def test_a_step_over_its_budget_falls_back_and_says_so(tmp_path):
     _, log = _fly(tmp_path, "budget", maneuver="pullup", controller="nmpc", sensors="truth",
-                  duration_s=0.5, controller_options={**TABLES, "budget_s": 1e-9})
+                  estimator="passthrough", duration_s=0.5,
+                  controller_options={**TABLES, "budget_s": 1e-9})
     status = log.control["status"]
     assert set(status) == {"over_budget"}
     fallbacks = [e for e in log.events if e["kind"] == "solver_fallback"]

@@ -17,7 +17,8 @@ from harness.cli import main
 
 @pytest.mark.parametrize("args, said", [
     # lqr tracks alpha, beta, phi, vt on the JSBSim F-16; theta is tracked on the pitch model
-    (["pitch-step"], ["cannot track theta", "--controller lmpc or blocking --plant pitch"]),
+    (["pitch-step", "--controller", "lqr"], ["cannot track theta",
+                                             "--controller lmpc or blocking --plant pitch"]),
     # herbst rolls to 80 deg of bank: the longitudinal model has no phi
     (["herbst", "--plant", "linear"], ["does not model phi", "no lateral axis",
                                        "--plant jsbsim"]),
@@ -78,3 +79,54 @@ def test_list_shows_what_flies_what(capsys):
     text = capsys.readouterr().out
     assert ("steers alpha, phi; flown by: lqr on jsbsim; nmpc on jsbsim; smpc on jsbsim; "
             "smpc-fd on jsbsim") in text
+
+
+def test_each_controller_flies_with_its_estimator_unless_the_run_names_one():
+    """given > the controller's preference > the sensor preset's default; the NMPCs get the
+    UKF with any sensors, a controller that reads no estimate only the passthrough, and the
+    UKF (a model of the 6-DOF F-16) no other airframe."""
+    pullup = maneuvers.load("pullup")
+    for c in ("nmpc", "smpc", "smpc-fd"):
+        for sensors in ("full", "truth", "alpha-psi"):
+            assert registry.check(pullup, c, "jsbsim", sensors) == "ukf", (c, sensors)
+        assert registry.check(pullup, c, "jsbsim", "full", "passthrough") == "passthrough"
+    assert registry.check(pullup, "lqr", "jsbsim", "full") == "passthrough"  # the preset's
+    assert registry.check(pullup, "lqr", "jsbsim", "alpha-psi") == "ukf"
+    assert registry.check(pullup, "hold", "jsbsim", "full") == "passthrough"
+    with pytest.raises(ValueError, match="controller 'hold' does not work with estimator 'ukf'"):
+        registry.check(pullup, "hold", "jsbsim", "full", "ukf")
+    with pytest.raises(ValueError, match=r"estimator 'ukf' models airframe f16-6dof only, not "
+                                         r"plant 'linear'.*--estimator passthrough"):
+        registry.check(pullup, "lmpc", "linear", "full", "ukf")
+
+
+def test_a_controller_reads_only_the_disturbance_its_estimator_estimates(tmp_path):
+    """The NMPC reads what its estimator estimates (the UKF's channels follow the sensors);
+    an explicit channel the estimator does not estimate is refused before the trim."""
+    from harness.bridge import RunConfig, check_config, run
+
+    def read(**kw):
+        return check_config(RunConfig(controller="nmpc", **kw)).controller_options.read
+
+    assert read(sensors="full") == ("alpha", "beta", "p", "q", "r")
+    assert read(sensors="alpha-psi") == ("q", "r")
+    assert read(sensors="full", estimator="passthrough") == ()
+    assert read(sensors="full", controller_options={"offset_free": False}) == ()
+    cfg = RunConfig(controller="nmpc", sensors="alpha-psi", out=tmp_path / "never.mcap",
+                    controller_options={"disturbances": ["alpha", "q"]})
+    with pytest.raises(ValueError, match=r"reads the disturbance channel\(s\) alpha .*estimator "
+                                         r"'ukf' does not estimate with sensor preset "
+                                         r"'alpha-psi' \(it estimates: q, r\)"):
+        run(cfg)
+    assert not cfg.out.exists()
+    cfg.estimator_options = {"disturbances": ["alpha", "q", "r"]}
+    assert check_config(cfg).controller_options.read == ("alpha", "q")
+
+
+def test_the_default_run_is_the_nmpc_with_its_ukf_and_says_so(tmp_path, capsys):
+    out = tmp_path / "default.mcap"
+    main(["run", "pullup", "--duration", "0.1", "--out", str(out)])
+    text = capsys.readouterr().out
+    assert "flown: nmpc with the ukf estimator on jsbsim, sensors full" in text, text
+    assert main(["list"]) == 0
+    assert "lateral; estimator ukf" in capsys.readouterr().out

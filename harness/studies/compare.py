@@ -2,11 +2,12 @@
 
     viper compare [--out DIR] [--controllers ...] [--maneuvers pullup herbst]
 
-Flies (seeded, noisy ``full`` sensors; the NMPC and SMPC with the UKF) every combination of
-the controllers lqr, lmpc, lmpc-fd, blocking, nmpc, smpc, smpc-fd (the limits from the
-chapter-3 detector rather than as the actuators report them), the maneuvers pull-up to 40 deg and
-herbst, and fault-free / the heavy elevator stall load / the stuck aileron, where the registry
-says the combination fits (the linear MPCs control no lateral axis: no herbst), and writes:
+Flies (seeded, noisy ``full`` sensors; each controller with the estimator the registry gives
+it, the NMPCs the UKF) every combination of the controllers lqr, lmpc, lmpc-fd, blocking, nmpc,
+smpc, smpc-fd (the limits from the chapter-3 detector rather than as the actuators report
+them), the maneuvers pull-up to 40 deg and herbst, and fault-free / the heavy elevator stall
+load / the stuck aileron, where the registry says the combination fits (the linear MPCs control
+no lateral axis: no herbst), and writes:
 
 * ``table71.md`` and ``table71.csv``: per run, alpha's rise time (10-90 %), settling time
   (2 %), overshoot and steady-state error, the surface-limit violations, the maneuver's
@@ -37,7 +38,6 @@ TABLE_7_1 = {"lmpc": (1.2, 2.2, 3.3), "nmpc": (1.0, 2.5, 8.0), "smpc": (0.1, 0.2
 CONTROLLERS = ("lqr", "lmpc", "lmpc-fd", "blocking", "nmpc", "smpc", "smpc-fd")
 MANEUVERS = {"pullup": {"target_deg": 40.0}, "herbst": {}}
 FAULTS = {"none": None, "stall": "elevator-stall-heavy", "stuck": "aileron-stuck"}
-MODEL_BASED = ("nmpc", "smpc", "smpc-fd")  # with the UKF (their offset-free target needs it)
 
 
 def cases(out: Path, controllers=CONTROLLERS, maneuvers=tuple(MANEUVERS), seed: int = 0
@@ -52,13 +52,12 @@ def cases(out: Path, controllers=CONTROLLERS, maneuvers=tuple(MANEUVERS), seed: 
         man = man_files.load(m)
         for fname, fault in FAULTS.items():
             for c in controllers:
-                est = "ukf" if c in MODEL_BASED else None
-                try:
-                    registry.check(man, c, "jsbsim", "full", est)
+                try:  # each with the estimator the registry gives it (the NMPCs: the UKF)
+                    registry.check(man, c, "jsbsim", "full")
                 except ValueError:
                     continue  # the combination does not fit (e.g. lmpc on herbst)
-                cfg = RunConfig(maneuver=m, controller=c, sensors="full", estimator=est,
-                                fault=fault, seed=seed, **MANEUVERS[m])
+                cfg = RunConfig(maneuver=m, controller=c, sensors="full", fault=fault,
+                                seed=seed, **MANEUVERS[m])
                 todo.append(({"maneuver": m, "fault": fname, "controller": c}, cfg))
     return todo
 

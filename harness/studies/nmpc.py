@@ -135,8 +135,8 @@ def lyapunov(out: Path, runs: int = 20, seed: int = 0, options: dict | None = No
         off = {k: float(rng.uniform(-v, v)) for k, v in OFFSETS.items()}
         starts.append(off)
         configs.append(RunConfig(maneuver="hold", controller="nmpc", sensors="truth",
-                                 initial_offset=off, controller_options=dict(options or {}),
-                                 seed=i))
+                                 estimator="passthrough", initial_offset=off,
+                                 controller_options=dict(options or {}), seed=i))
     per_run, curves = [], []
     for off, (row, log) in zip(starts, _fly(configs, out, "nmpc-lyapunov", backend, workers),
                                strict=True):
