@@ -130,8 +130,16 @@ class Plant(Protocol):
         """Straight and level trim; raises ``TrimError`` naming the condition if it fails."""
         ...
 
-    def reset(self, trim: Trim, wind: Wind, seed: int) -> PlantState:
-        """Start from ``trim`` at t = 0 with ``wind``; ``seed`` seeds any randomness."""
+    def reset(self, trim: Trim, wind: Wind, seed: int,
+              moment_lbsft: tuple[float, float, float] = (0.0, 0.0, 0.0),
+              x_offset: np.ndarray | None = None) -> PlantState:
+        """Start from ``trim`` at t = 0 with ``wind``; ``seed`` seeds any randomness.
+
+        ``moment_lbsft``: a constant body-axis moment (roll, pitch, yaw; lbf ft) added from
+        t = 0, which no controller models; ``x_offset``: (N_X,) added to the trim state at
+        t = 0. A plant that cannot apply one of them (a wind, a moment, an offset) refuses it
+        with a ``ValueError`` naming it, rather than ignore it.
+        """
         ...
 
     def step(self, u_cmd: np.ndarray, limits: SurfaceLimits) -> PlantState:
