@@ -3,10 +3,10 @@
 Each repeat flies, one after the other under the same load, every strategy of a case through
 the bridge (MCAP log, as ``viper blocking`` does) and reads the per-step times back from the
 log: the controller's step (the bridge's ``controller_time_s``) and the QP alone
-(``qp_time_s``). The ratio strategy / unblocked of the per-run median QP time is taken per
-repeat, then its median and worst over the repeats. OSQP's iterations are deterministic
-(fixed rho-update interval) and printed beside, since on problems this small a QP costs
-little more than its overhead.
+(``wall_clock_s["controller.qp"]``). The ratio strategy / unblocked of the per-run median QP
+time is taken per repeat, then its median and worst over the repeats. OSQP's iterations are
+deterministic (fixed rho-update interval) and printed beside, since on problems this small a
+QP costs little more than its overhead.
 
 Cases: ``pitch`` (section 4.4: model (4.7), N = P = 10, 0.1 s, one input) and ``mimo``
 (lmpc with its own tuning on the linear F-16, throttle + elevator, 0.02 s, pullup) and

@@ -110,8 +110,8 @@ def replay(opts: dict, inputs: list[ControlInput], u_trim: np.ndarray, vt: float
         _, d = c.step(inp)
         cpu.append(time.thread_time() - c0)
         wall.append(time.perf_counter() - w0)
-        lin.append(d.extra.get("linearise_s", np.nan))
-        qp.append(d.extra.get("qp_s", np.nan))
+        lin.append(d.timing_s.get("linearise", np.nan))
+        qp.append(d.timing_s.get("qp", np.nan))
         status.append(d.status)
     w, cp = np.array(wall), np.array(cpu)
     return {"steps": len(w), "median_ms": float(np.median(w) * 1e3),

@@ -350,7 +350,7 @@ class BlockingController:
 
     The MPC, its state handling, limits and fallback are lmpc's, untouched; only the
     decision variables of each solve change. Diagnostics add ``n_free`` (decision variables
-    M_k m of the step) and ``qp_time_s`` (the solve alone) to lmpc's.
+    M_k m of the step) to lmpc's, and the QP alone to its timings (``timing_s["qp"]``).
 
     Warm start. lmpc keeps one QP solver per distinct T, each warm-started from its own last
     solution: right for a time-invariant T (unblocked, fixed), stale for one that moves with
@@ -393,7 +393,7 @@ class BlockingController:
         diag.extra["n_free"] = float(self.schedule.n_free(k) * self.m)
         if "e_th" in self.schedule.info:  # the threshold in force, so the log carries it
             diag.extra["e_th"] = self.schedule.info["e_th"]
-        diag.extra["qp_time_s"] = float(self.inner.last.solve_time_s)
+        diag.timing_s["qp"] = float(self.inner.last.solve_time_s)
         return u, diag
 
 

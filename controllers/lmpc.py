@@ -144,8 +144,9 @@ class LmpcController:
                            f"{inp.t_s:.3f} s; previous plan shifted"))
         u = d.to_project_input(sol.u0, self.u_trim)
         extra["slack_max"] = float(sol.slack.max()) if sol.slack.size else 0.0
-        diag = Diagnostics(solve_time_s=time.perf_counter() - t0, iterations=sol.iterations,
-                           status=sol.status, cost=sol.cost, events=events, extra=extra)
+        diag = Diagnostics(iterations=sol.iterations, status=sol.status, cost=sol.cost,
+                           events=events, extra=extra,
+                           timing_s={"solve": time.perf_counter() - t0})
         return u, diag
 
 

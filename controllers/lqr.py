@@ -324,7 +324,7 @@ class LQRController:
             if run_int[i] and u[s] == u_raw[s] and abs(err[i]) < INTEGRATION_BAND:
                 self._z[i] += self.period_s * err[i]
         d = Diagnostics(
-            solve_time_s=time.perf_counter() - t0,
+            timing_s={"solve": time.perf_counter() - t0},
             status="ok" if np.array_equal(u[1:], u_raw[1:]) else "saturated",
             extra={"alpha_shaped_deg": a_ref / DEG, "sched_alpha_deg": sched / DEG,
                    "z_alpha_deg_s": self._z[0] / DEG, "elevator_ff_deg": e_op / DEG,

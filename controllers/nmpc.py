@@ -254,14 +254,15 @@ class Nmpc:
         self.w, self.u_plan = x_new, u_new
         u = np.clip(u_new[0, 0], limits.lower, limits.upper)
         extra.update({
-            "linearise_s": t_lin, "qp_s": t_qp, "sqp_iterations": float(sqp),
+            "sqp_iterations": float(sqp),
             "target_alpha_deg": tg.z[G.ALPHA] / DEG, "target_q_dps": tg.z[G.Q] / DEG,
             "target_elevator_deg": tg.pos[0] / DEG, "target_residual": tg.residual,
             **{f"d_{n}": float(v) for n, v in zip(self.channels, d, strict=True)},
         })
         if self.leaves > 1:  # non-anticipativity: one first move for every scenario
             extra["first_move_spread"] = float(np.max(np.ptp(u_new[:, 0], axis=0)))
-        return u, Diagnostics(solve_time_s=time.perf_counter() - t0,
+        return u, Diagnostics(timing_s={"solve": time.perf_counter() - t0, "linearise": t_lin,
+                                        "qp": t_qp},
                               iterations=res.iterations if res.iterations >= 0 else sqp,
                               status=status, cost=res.cost,
                               events=events, extra=extra)

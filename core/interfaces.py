@@ -39,12 +39,14 @@ class ControlInput:
 class Diagnostics:
     """A controller's or estimator's account of one step, logged with it."""
 
-    solve_time_s: float = 0.0
     iterations: int = 0
     status: str = "ok"  # "ok", or what went wrong: "fallback", "infeasible", "max_iter", ...
     cost: float = float("nan")
     events: list[tuple[str, str]] = field(default_factory=list)  # (kind, text) for the log
     extra: dict[str, float] = field(default_factory=dict)
+    #: its own wall-clock account of the step, s, by part ("solve": the whole step; the
+    #: NMPC's "linearise", "qp"): logged with the bridge's own timings, never in ``extra``
+    timing_s: dict[str, float] = field(default_factory=dict)
 
 
 class Controller(Protocol):

@@ -354,7 +354,8 @@ class Ukf:
             extra[f"d_{c}"] = float(e[N_E + j])
             extra[f"sd_d_{c}"] = float(sd[N_E + j])
         return EstimatorOutput(x, Disturbance(self.channels, e[N_E:].copy()),
-                               Diagnostics(solve_time_s=time.perf_counter() - t0, extra=extra))
+                               Diagnostics(extra=extra,
+                                           timing_s={"solve": time.perf_counter() - t0}))
 
 
 _E_OF = {S.VT: E.VT, S.ALPHA: E.ALPHA, S.BETA: E.BETA, S.P: E.P, S.Q: E.Q, S.R: E.R,

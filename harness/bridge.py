@@ -35,7 +35,7 @@ from core.options import Options
 from core.reference import Maneuver, ReferenceSchedule
 from harness import faults, maneuvers, registry
 from harness.progress import bar
-from harness.topics import CONTROL, EVENTS, PLANT
+from harness.topics import CONTROL, EVENTS, PLANT, WALL_CLOCK
 
 
 class Sink(Protocol):
@@ -145,13 +145,19 @@ def plant_record(s: PlantState, u_cmd: np.ndarray, lim: SurfaceLimits) -> dict:
 def control_record(inp: ControlInput, meas_x: np.ndarray, u: np.ndarray, d: Diagnostics,
                    ed: Diagnostics, controller_s: float, estimator_s: float) -> dict:
     """The /control record: what the controller saw and commanded, its diagnostics ``d``, the
-    estimator's ``ed``, and the two calls' wall-clock times as the bridge measured them."""
+    estimator's ``ed``, and every wall-clock time of the step under one key
+    (:data:`harness.topics.WALL_CLOCK`): the two calls as the bridge measured them, then each
+    component's own account by part."""
+    wall = {"controller": controller_s, "estimator": estimator_s}
+    for k, v in d.timing_s.items():
+        wall["controller." + k] = v
+    for k, v in ed.timing_s.items():
+        wall["estimator." + k] = v
     # NaN (not measured) stays NaN here: the log writes it as JSON null, Rerun as a gap.
     return {
         "t_s": inp.t_s, "meas_x": meas_x.tolist(), "meas_surfaces": inp.surfaces.tolist(),
         "x_hat": inp.x_hat.tolist(), "ref": inp.ref, "u_cmd": u.tolist(),
-        "solve_time_s": d.solve_time_s, "controller_time_s": controller_s,
-        "estimator_time_s": estimator_s, "iterations": d.iterations, "status": d.status,
+        WALL_CLOCK: wall, "iterations": d.iterations, "status": d.status,
         "cost": None if d.cost != d.cost else d.cost, "extra": d.extra,
         "estimator_status": ed.status, "estimator_extra": ed.extra,
     }

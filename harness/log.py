@@ -52,7 +52,7 @@ from mcap.records import (
 
 from aircraft.states import INPUT_NAMES, INPUT_UNITS, N_U, N_X, STATE_NAMES, STATE_UNITS
 from harness.mcap_file import DEFAULT_CHUNK_BYTES, DEFAULT_CHUNK_S, MCAP_MAGIC, McapFile
-from harness.topics import CONTROL, EVENTS, PLANT, TOPICS
+from harness.topics import CONTROL, EVENTS, PLANT, TOPICS, WALL_CLOCK
 
 try:  # fast path: C encoder with numpy support, NaN/inf -> null by itself
     import orjson as _orjson
@@ -61,7 +61,7 @@ except ImportError:  # pragma: no cover - exercised only where orjson is missing
 
 __all__ = ["CONTROL", "EVENTS", "PLANT", "TOPICS", "LogError", "RunData", "RunLog", "decode",
            "encode", "iter_records", "log_problem", "read_metadata", "read_run", "recover",
-           "run_data", "versions"]
+           "run_data", "versions", "wall_clock"]
 
 
 # ------------------------------------------------------------------------------------ schemas
@@ -121,12 +121,15 @@ CONTROL_SCHEMA: dict[str, Any] = {
                            "(rad, ft/s, ft, ...), e.g. {\"alpha\": 0.52}",
         },
         "u_cmd": _vec(N_U, "command issued " + _U_DESC),
-        "solve_time_s": _num("wall-clock time of the controller's step, s, as the controller "
-                             "reports it"),
-        "controller_time_s": _num("wall-clock time of the controller's step call, s, timed by "
-                                  "the bridge"),
-        "estimator_time_s": _num("wall-clock time of the estimator's step call, s, timed by "
-                                 "the bridge"),
+        WALL_CLOCK: {
+            "type": "object",
+            "additionalProperties": {"type": ["number", "null"]},
+            "description": "every wall-clock time of the step, s (the only fields of a log "
+                           "that depend on the machine's clock and load): \"controller\" and "
+                           "\"estimator\", the bridge's clock around their step calls; "
+                           "\"controller.<part>\", \"estimator.<part>\", their own accounts "
+                           "(\"solve\": the whole step; the NMPC's \"linearise\" and \"qp\")",
+        },
         "iterations": {"type": ["integer", "null"], "description": "solver iterations"},
         "status": {"type": "string", "description": "ok, fallback, infeasible, max_iter, ..."},
         "cost": _num("optimal cost, controller-defined units." + _NULL_NOTE),
@@ -146,7 +149,7 @@ CONTROL_SCHEMA: dict[str, Any] = {
     # lack them and they are not required (readers take them as NaN / "" / {}).
     "required": [
         "t_s", "meas_x", "meas_surfaces", "x_hat", "ref", "u_cmd",
-        "solve_time_s", "iterations", "status", "cost", "extra",
+        WALL_CLOCK, "iterations", "status", "cost", "extra",
     ],
 }
 
@@ -424,11 +427,13 @@ class RunData:
 
     ``plant``: "t_s" (n,), "x" (n, 11), "north_ft", "east_ft" (n,), "surfaces", "u_cmd",
     "limits_lower", "limits_upper" (n, 4), "wind_ned_fps" (n, 3).
-    ``control``: "t_s", "solve_time_s", "controller_time_s", "estimator_time_s", "iterations",
-    "cost" (m,), "meas_x", "x_hat" (m, 11), "meas_surfaces", "u_cmd" (m, 4), "status" and
-    "estimator_status" (lists of m str), "ref", "extra" and "estimator_extra" (name -> (m,)
-    array, NaN where a step did not carry the name). A log written before the bridge timed
-    the steps has NaN timings (and "" estimator status).
+    ``control``: "t_s", "iterations", "cost" (m,), "meas_x", "x_hat" (m, 11), "meas_surfaces",
+    "u_cmd" (m, 4), "status" and "estimator_status" (lists of m str), "ref", "extra",
+    "estimator_extra" and "wall_clock_s" (name -> (m,) array, NaN where a step did not carry
+    the name), and of the last the three every reader wants: "controller_time_s" and
+    "estimator_time_s" (the bridge's clock), "solve_time_s" (the controller's own account). A
+    log written before the bridge timed the steps has NaN timings (and "" estimator status);
+    one written before the timings had their own key has them read from where it put them.
     ``events``: the event dicts in time order. ``metadata``: name -> decoded dict.
     """
 
@@ -445,9 +450,22 @@ _PLANT_SHAPES = {
 }
 _CONTROL_SHAPES = {
     "t_s": (), "meas_x": (N_X,), "meas_surfaces": (N_U,), "x_hat": (N_X,), "u_cmd": (N_U,),
-    "solve_time_s": (), "controller_time_s": (), "estimator_time_s": (), "iterations": (),
-    "cost": (),
+    "iterations": (), "cost": (),
 }
+#: RunData's names of the wall-clock times every reader wants, and their keys under
+#: :data:`WALL_CLOCK` (a log written before that key had them as top-level fields by these
+#: names, which :func:`wall_clock` reads).
+TIMES = {"controller_time_s": "controller", "estimator_time_s": "estimator",
+         "solve_time_s": "controller.solve"}
+
+
+def wall_clock(msg: dict[str, Any]) -> dict[str, Any]:
+    """A /control record's wall-clock times by name (:data:`WALL_CLOCK`), also from a log
+    written before they had their key."""
+    wall = msg.get(WALL_CLOCK)
+    if isinstance(wall, dict):
+        return wall
+    return {key: msg[old] for old, key in TIMES.items() if old in msg}
 
 
 class LogError(ValueError):
@@ -576,6 +594,7 @@ def run_data(records: Iterable[tuple[str, float, dict[str, Any]]],
     refs: list[dict[str, Any]] = []
     extras: list[dict[str, Any]] = []
     est_extras: list[dict[str, Any]] = []
+    walls: list[dict[str, Any]] = []
     status: list[str] = []
     est_status: list[str] = []
     events: list[dict[str, Any]] = []
@@ -589,6 +608,7 @@ def run_data(records: Iterable[tuple[str, float, dict[str, Any]]],
             refs.append(msg.get("ref") or {})
             extras.append(msg.get("extra") or {})
             est_extras.append(msg.get("estimator_extra") or {})
+            walls.append(wall_clock(msg))
             status.append(str(msg.get("status", "")))
             est_status.append(str(msg.get("estimator_status", "")))
         elif topic == EVENTS:
@@ -601,6 +621,9 @@ def run_data(records: Iterable[tuple[str, float, dict[str, Any]]],
     control["extra"] = _columns(extras)
     control["estimator_status"] = est_status
     control["estimator_extra"] = _columns(est_extras)
+    control[WALL_CLOCK] = _columns(walls)
+    for name, key in TIMES.items():
+        control[name] = control[WALL_CLOCK].get(key, np.full(len(walls), np.nan))
     return RunData(metadata=metadata, plant=plant, control=control, events=events, path=path)
 
 

@@ -49,6 +49,7 @@ import rerun.blueprint as rrb
 from rerun.sinks import spawn as spawn_viewer
 
 from aircraft.states import DEG, INPUT_NAMES, STATE_NAMES, S
+from harness.log import wall_clock
 from harness.topics import CONTROL, EVENTS, PLANT
 
 TIMELINE = "sim_time"
@@ -292,6 +293,8 @@ def make_blueprint(start_ned_ft: np.ndarray, psi0_rad: float) -> rrb.Blueprint:
                                          name="controller step ms (bridge)"),
                       rrb.TimeSeriesView(origin="plots/solver/estimator_time_ms",
                                          name="estimator step ms (bridge)"),
+                      rrb.TimeSeriesView(origin="plots/solver/timing",
+                                         name="step parts ms (their own)"),
                       rrb.TimeSeriesView(origin="plots/solver/iterations", name="iterations"),
                       rrb.TimeSeriesView(origin="plots/solver/cost", name="cost"),
                       rrb.TimeSeriesView(origin="plots/extra", name="controller extras"),
@@ -534,12 +537,12 @@ class RerunSink:
             i = STATE_NAMES.index(name)
             v = _column([(r.get("ref") or {}).get(name) for r in rows]) * STATE_SCALE[i]
             self._scalars(f"plots/{STATE_PLOTS[i]}/reference", t, v)
-        for key, path, scale in (("solve_time_s", "plots/solver/solve_time_ms", 1e3),
-                                 ("controller_time_s", "plots/solver/controller_time_ms", 1e3),
-                                 ("estimator_time_s", "plots/solver/estimator_time_ms", 1e3),
-                                 ("iterations", "plots/solver/iterations", 1.0),
-                                 ("cost", "plots/solver/cost", 1.0)):
-            self._scalars(path, t, _column([r.get(key) for r in rows]) * scale)
+        walls = [wall_clock(r) for r in rows]
+        for key in sorted({k for w in walls for k in w}):
+            path = _TIME_PLOTS.get(key, f"plots/solver/timing/{key}_ms")
+            self._scalars(path, t, _column([w.get(key) for w in walls]) * 1e3)
+        for key in ("iterations", "cost"):
+            self._scalars(f"plots/solver/{key}", t, _column([r.get(key) for r in rows]))
         extras = sorted({k for r in rows for k in (r.get("extra") or {})})
         for name in extras:
             v = _column([(r.get("extra") or {}).get(name) for r in rows])
@@ -551,6 +554,12 @@ class RerunSink:
                               columns=rr.TextLog.columns(
                                   text=[f"[{r['kind']}] {r['text']}" for r in rows],
                                   level=[_EVENT_LEVEL.get(r["kind"], "INFO") for r in rows]))
+
+
+#: Where the step's wall-clock times are plotted (the rest of them: plots/solver/timing/).
+_TIME_PLOTS = {"controller.solve": "plots/solver/solve_time_ms",
+               "controller": "plots/solver/controller_time_ms",
+               "estimator": "plots/solver/estimator_time_ms"}
 
 
 def _column(values: list) -> np.ndarray:

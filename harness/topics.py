@@ -6,6 +6,11 @@ CONTROL = "/control"  # every control step: measured, estimated, commanded, how 
 EVENTS = "/events"  # what happened: start and end, faults, detections, solver fallbacks
 TOPICS = (PLANT, CONTROL, EVENTS)
 
-#: /control fields that are wall-clock times: they differ from run to run of the same
-#: configuration; everything else in a log is a function of the configuration and the seed.
-WALL_CLOCK_FIELDS = ("solve_time_s", "controller_time_s", "estimator_time_s")
+#: The /control record's one key for the step's wall-clock times (s, by name: the bridge's
+#: "controller" and "estimator", the components' own "controller.<part>", "estimator.<part>").
+WALL_CLOCK = "wall_clock_s"
+#: The metadata's wall-clock fields: when the run started ("run"), how long it took ("outcome").
+WALL_CLOCK_META = ("start_utc", "wall_s")
+#: Every wall-clock key of a log: they differ from run to run of the same configuration;
+#: everything else in a log is a function of the configuration and the seed.
+WALL_CLOCK_FIELDS = (WALL_CLOCK, *WALL_CLOCK_META)

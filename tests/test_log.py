@@ -68,7 +68,8 @@ def control_msg(k: int) -> dict:
     meas[1] = 0.07 + 0.002 * k
     return {"t_s": t, "meas_x": meas, "meas_surfaces": np.full(4, np.nan),
             "x_hat": np.linspace(0.0, 1.0, 11) + k, "ref": {"alpha": 0.52 if t >= 1.0 else 0.07},
-            "u_cmd": np.array([0.3, -0.02, 0.0, 0.0]), "solve_time_s": 1e-3 * (1 + k % 5),
+            "u_cmd": np.array([0.3, -0.02, 0.0, 0.0]),
+            "wall_clock_s": {"controller.solve": 1e-3 * (1 + k % 5)},
             "iterations": k % 9, "status": "ok" if k % 20 else "fallback",
             "cost": float("nan") if k % 4 == 0 else 0.5 * k,
             "extra": {"slack": 0.1 * k} if k > 10 else {}}

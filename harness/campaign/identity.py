@@ -8,8 +8,9 @@ dependency versions and the git commit; when the tracked files differ from that 
 hash of the difference too). Rerunning a campaign skips the runs whose hash is done.
 
 "Same run, same log": two flights of one configuration write logs that are equal to the bit
-except for the wall-clock fields (:data:`WALL_CLOCK`: the bridge's and the controllers' step
-timings, the start time, the outcome's wall time) and the path the log was written to.
+except for the wall-clock fields (:data:`harness.topics.WALL_CLOCK_FIELDS`: every step timing,
+the bridge's and the components' own, under one key of the /control record; the start time;
+the outcome's wall time) and the path the log was written to.
 :func:`log_digest` hashes a log without those, so equal digests mean equal logs.
 """
 
@@ -26,15 +27,11 @@ from aircraft.plant import Wind
 from harness import faults, maneuvers
 from harness.bridge import RunConfig
 from harness.datafiles import find_toml
+from harness.topics import WALL_CLOCK_FIELDS
 
-#: Wall-clock fields of a log: in /control records (and their ``extra``), in the "run" and
-#: "outcome" metadata. Nothing else in a log depends on the machine's clock or load.
-WALL_CLOCK = frozenset({
-    "solve_time_s", "controller_time_s", "estimator_time_s",  # /control, every controller
-    "qp_time_s",  # blocking's extra
-    "linearise_s", "qp_s",  # nmpc's extra
-    "start_utc", "wall_s",  # "run" and "outcome" metadata
-})
+#: Wall-clock fields of a log (defined in :mod:`harness.topics`): nothing else in a log
+#: depends on the machine's clock or load.
+WALL_CLOCK = frozenset(WALL_CLOCK_FIELDS)
 #: Where the log was written: part of the "run" metadata, not of the run.
 LOCATION = frozenset({"out"})
 

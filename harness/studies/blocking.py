@@ -122,7 +122,7 @@ def summarise(log: Path, label: str, signal: str) -> RunSummary:
     m["compute_s"] = float(np.sum(step_time))
     m["step_median_ms"] = float(np.median(step_time) * 1e3)
     m["step_worst_ms"] = float(np.max(step_time) * 1e3)
-    qp = d.control["extra"].get("qp_time_s")
+    qp = d.control["wall_clock_s"].get("controller.qp")
     m["qp_median_ms"] = float(np.nanmedian(qp) * 1e3) if qp is not None else float("nan")
     it = d.control["iterations"]
     # solver iterations; NaN where the solver reports none (lmpc logs -1 for those)
