@@ -3,21 +3,25 @@
 The baseline the real-time iteration is measured against (bench/bench_nmpc.py) and an option
 of the controller (``solver = "ipopt"``): the same prediction model (multiple shooting, one
 RK4 interval per node), the same least-squares cost, the same position and rate limits as
-:mod:`controllers.rti`'s QP, but every interval's input free (no move blocking) and the
+:mod:`controllers.rti`'s QP (:mod:`controllers.ocp`'s problem, the same call:
+:class:`controllers.ocp.OcpSolver`), but every interval's input free (no move blocking) and the
 nonlinear problem solved to IPOPT's tolerance each step, warm-started from the last plan.
 """
 
 from __future__ import annotations
 
+import time
+
 import casadi as ca
 import numpy as np
 
-from controllers.rti import QpResult
+from controllers.ocp import Solution, StepProblem
 from core.prediction import N_XI, PredictionModel
 
 
 class Nlp:
-    """The OCP for fixed shapes: ``solve`` takes the same numbers as an RTI step."""
+    """The OCP for fixed shapes, one leaf (no scenario tree): ``solve`` takes the same
+    problem as an RTI step."""
 
     def __init__(self, pm: PredictionModel, dts: np.ndarray, nr: int, C: np.ndarray,
                  D: np.ndarray, options: dict | None = None) -> None:
@@ -54,22 +58,23 @@ class Nlp:
         self._lam_g = None
         self._lam_x = None
 
-    def solve(self, xs: np.ndarray, us: np.ndarray, x0: np.ndarray, d: np.ndarray,
-              M: np.ndarray, W: np.ndarray, goal: np.ndarray, u_lo: np.ndarray,
-              u_hi: np.ndarray, g_lo: np.ndarray, g_hi: np.ndarray) -> QpResult:
+    def solve(self, p: StepProblem) -> Solution:
+        """IPOPT from the warm start; the disturbance is the first interval's (it is held)."""
+        t0 = time.perf_counter()
         N, nu = self.N, self.nu
         nx = N_XI
-        w0 = np.r_[xs.ravel(), us.ravel()]  # column-major vec of (nx, N+1) = row-major xs
+        w0 = np.r_[p.xs[0].ravel(), p.us[0].ravel()]  # column-major vec of (nx, N+1) = row-major
         lbx = np.full(w0.size, -np.inf)
         ubx = np.full(w0.size, np.inf)
-        lbx[:nx] = ubx[:nx] = x0
+        lbx[:nx] = ubx[:nx] = p.x0
         o = nx * (N + 1)
-        lbx[o:] = np.tile(u_lo, N)
-        ubx[o:] = np.tile(u_hi, N)
-        lbg = np.r_[np.zeros(self.ng_gap), np.tile(g_lo, N)]
-        ubg = np.r_[np.zeros(self.ng_gap), np.tile(g_hi, N)]
-        p = np.r_[d, M.T.ravel(), W.ravel(), goal[0]]  # M, W column-major (W given (N+1, nr))
-        args = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
+        lbx[o:] = np.tile(p.u_lo, N)
+        ubx[o:] = np.tile(p.u_hi, N)
+        lbg = np.r_[np.zeros(self.ng_gap), np.tile(p.g_lo, N)]
+        ubg = np.r_[np.zeros(self.ng_gap), np.tile(p.g_hi, N)]
+        # M, W column-major (W given (N+1, nr))
+        par = np.r_[p.d[0, 0], p.M.T.ravel(), p.W.ravel(), p.goal[0]]
+        args = {"x0": w0, "p": par, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
         if self._lam_g is not None:
             args.update(lam_g0=self._lam_g, lam_x0=self._lam_x)
         sol = self.solver(**args)
@@ -82,4 +87,6 @@ class Nlp:
         x = wv[:o].reshape(N + 1, nx)
         u = wv[o:].reshape(N, nu)
         status = "ok" if ok else str(st.get("return_status", "failed"))
-        return QpResult(x, u, status, int(st.get("iter_count", -1)), float(sol["f"]))
+        return Solution(x[None], u[None], status, int(st.get("iter_count", -1)),
+                        float(sol["f"]), 1, p.xs, p.us,
+                        {"linearise": 0.0, "qp": time.perf_counter() - t0})

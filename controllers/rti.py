@@ -19,16 +19,21 @@ same problem (:class:`Problem`):
   active set. The constraints ``C x + D u`` (the actuators' rate limits, which a held command
   meets at the start of its block or not at all) are kept at block starts.
 
-This module knows nothing of aircraft: shapes, matrices and bounds come from the controller.
+:class:`Rti` is the NMPC's solver over either QP (:class:`controllers.ocp.OcpSolver`): the
+linearisation of every node of every leaf in one compiled call (:class:`Linearisation`), then
+one QP, iterated to an SQP when asked. This module knows nothing of aircraft: shapes, matrices
+and bounds come from the controller's problem (:mod:`controllers.ocp`).
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
+from controllers.ocp import Solution, StepProblem
 from core.codegen import Buffered
 
 #: HPIPM replaces infinite bounds by this (its default 1e8 ruins its conditioning: measured,
@@ -395,3 +400,71 @@ class CondensedQp:
             out.append(QpResult(p.xbar + c[li] + G[li] @ vl, self.T @ vl.reshape(self.nb, nu),
                                 status, iters, cost))
         return out[0] if single else out
+
+
+class Linearisation:
+    """Every shooting interval of every leaf linearised in one call of ``fn`` (the prediction
+    model's ``lin``, mapped over leaves x intervals, leaf-major, and compiled:
+    ``(xi, u, d, h, eff) -> (xi_next, jac)``), through buffers bound to numpy arrays.
+    ``eff`` (L, N, n_eff): each interval's surface effectiveness (its scenario's)."""
+
+    def __init__(self, fn: ca.Function, dts: np.ndarray, eff: np.ndarray) -> None:
+        L, N = eff.shape[:2]
+        self._call = Buffered(fn)
+        self._call.arg("h")[:] = np.tile(dts, L)
+        self._call.arg("eff").reshape(eff.shape)[:] = eff
+        self._xi = self._call.arg("xi").reshape(L, N, -1)
+        self._u = self._call.arg("u").reshape(L, N, -1)
+        self._d = self._call.arg("d").reshape(L, N, -1)
+        nx, nu = self._xi.shape[2], self._u.shape[2]
+        #: (L, N, nx) each interval's end state
+        self.next = self._call.out("xi_next").reshape(L, N, nx)
+        #: (L, N, nz, nx) its Jacobian d next / d(xi, u), column-major: transpose to [A B]
+        self.jac = self._call.out("jac").reshape(L, N, nx + nu, nx)
+
+    def __call__(self, xs: np.ndarray, us: np.ndarray, d: np.ndarray) -> None:
+        """Linearise at the plan ``xs`` (L, N+1, nx), ``us`` (L, N, nu) with the disturbance
+        ``d`` (L, N, nd); the results in :attr:`next` and :attr:`jac`."""
+        self._xi[:] = xs[:, :-1]
+        self._u[:] = us
+        self._d[:] = d
+        self._call()
+
+
+class Rti:
+    """Real-time iteration (Diehl): one QP (``qp``: :class:`CondensedQp` by DAQP, or
+    :class:`StructuredQp` by HPIPM) at the linearisation of the last plan, shifted; with
+    ``iters`` > 1, SQP until the inputs move less than ``tol`` (scaled by ``su``)."""
+
+    def __init__(self, lin: Linearisation, qp: CondensedQp | StructuredQp, iters: int,
+                 tol: float, su: np.ndarray) -> None:
+        self.lin, self.qp, self.iters, self.tol, self.su = lin, qp, iters, tol, su
+
+    def solve(self, p: StepProblem) -> Solution:
+        t0 = time.perf_counter()
+        t_lin = 0.0
+        xs, us = p.xs, p.us
+        leaves = len(xs)
+        lin = self.lin
+        for sqp in range(1, self.iters + 1):  # noqa: B007 - sqp is reported
+            t1 = time.perf_counter()
+            lin(xs, us, p.d)
+            t_lin += time.perf_counter() - t1
+            probs = [Problem(lin.jac[li].transpose(0, 2, 1), lin.next[li] - xs[li, 1:], xs[li],
+                             us[li], p.M, p.W, p.goal, p.x0, p.u_lo, p.u_hi, p.g_lo, p.g_hi)
+                     for li in range(leaves)]
+            # a tree (the condensed QP only) is one QP of every leaf; a plain NMPC one leaf's
+            results = self.qp.solve(probs) if leaves > 1 else [self.qp.solve(probs[0])]
+            if results[0].status != "ok" or self.iters == 1:
+                break
+            moved = max(float(np.max(np.abs(r.u - us[li]) / self.su))
+                        for li, r in enumerate(results))
+            xs = np.stack([r.x for r in results])
+            us = np.stack([r.u for r in results])
+            if moved < self.tol:
+                break
+        t_qp = time.perf_counter() - t0 - t_lin
+        res = results[0]
+        return Solution(np.stack([r.x for r in results]), np.stack([r.u for r in results]),
+                        res.status, res.iterations, res.cost, sqp, xs, us,
+                        {"linearise": t_lin, "qp": t_qp})

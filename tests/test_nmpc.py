@@ -187,25 +187,25 @@ def test_hpipm_and_daqp_solve_the_same_unblocked_qp():
     """The two QP solvers of :mod:`controllers.rti` agree on one linearised NMPC problem
     when every interval's input is free (blocks of one)."""
     from aircraft.jsbsim_plant import JSBSimPlant
-    from controllers.nmpc import _SU, _SX, _rate_rows
+    from controllers.ocp import SU, SX, constraint_rows
 
     trim = JSBSimPlant(0.01).trim(500.0, 15000.0)
     c = Nmpc(NmpcOptions(**TABLES, N=8, blocks=(1,) * 8), 0.02, trim.u, trim.vt_fps)
     inp = ControlInput(1.0, trim.x, trim.u.copy(), {"alpha": 30 * DEG}, trim.u.copy())
     c.step(inp)
     xs, us = c.w[0], c.u_plan[0]
-    c._lin_xi[0], c._lin_u[0], c._lin_d[0] = xs[:-1], us, 0.0
-    c._lin()
-    jac = c._lin_jac[0].transpose(0, 2, 1).copy()
-    W, goal = c._cost(c.target, 0.0)
-    C, D = _rate_rows()
+    lin = c.solver.lin
+    lin(xs[None], us[None], np.zeros((1, 8, len(c.channels))))
+    jac = lin.jac[0].transpose(0, 2, 1).copy()
+    W, goal = c.ocp.cost(c.target.z, c.target.pos, c.target.throttle, 0.0, c.vt_ref)
+    C, D = constraint_rows()
     rate = 1.0
-    p = Problem(jac, c._lin_next[0] - xs[1:], xs, us, c._M, W, goal, xs[0] + 1e-3,
+    p = Problem(jac, lin.next[0] - xs[1:], xs, us, c.ocp.M, W, goal, xs[0] + 1e-3,
                 np.r_[0.0, -0.4, -0.4, -0.5], np.r_[1.0, 0.4, 0.4, 0.5], np.full(3, -rate),
                 np.full(3, rate))
     shape = Shape(8, xs.shape[1], 4, C, D)
     a = CondensedQp(shape, (1,) * 8).solve(p)
-    b = StructuredQp(shape, _SX, _SU).solve(p)
+    b = StructuredQp(shape, SX, SU).solve(p)
     assert a.status == b.status == "ok"
     assert np.allclose(a.u, b.u, atol=1e-5)
     assert a.cost == pytest.approx(b.cost, rel=1e-5)
