@@ -456,3 +456,14 @@ def test_a_run_that_cannot_fly_stops_the_campaign_before_any_flies(tmp_path, cap
     err = capsys.readouterr().err.strip()
     assert "run 1 (target_deg=60.0)" in err and "outside the aerodynamic tables" in err
     assert not (tmp_path / "o" / "results").exists()
+
+
+def test_a_bad_option_in_one_run_stops_the_campaign_before_any_flies(tmp_path):
+    """Runs that differ only in their options are each checked: the second's is refused by
+    name at plan time, not recorded as a failed run after the first has flown."""
+    from harness.campaign.runner import plan
+
+    runs = [{**SHORT, "controller": "lmpc", "controller_options": {"N": n}} for n in (5, 1.5)]
+    with pytest.raises(ValueError, match=r'run 1 .*lmpc option "N" = 1.5; allowed: an integer'):
+        plan(runs, tmp_path / "o")
+    assert not (tmp_path / "o" / "results").exists()

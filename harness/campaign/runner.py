@@ -108,7 +108,8 @@ def _varied(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 #: The fields :func:`harness.bridge.check_config` looks at (runs alike in these are checked once).
 _CHECKED = ("maneuver", "controller", "plant", "sensors", "estimator", "plant_rate_hz",
-            "control_period_s", "delay_periods", "target_deg", "duration_s", "fault")
+            "control_period_s", "delay_periods", "target_deg", "duration_s", "fault",
+            "controller_options", "estimator_options")
 
 
 def plan(what: Spec | Sequence[RunConfig | dict[str, Any]], out: Path,
