@@ -4,7 +4,10 @@ One :class:`Entry` per thing: its kind and name, a one-line description, where i
 (``"module:callable"``, imported only when used, so naming one controller never imports the
 solvers of another) and what it fits. Everything that takes a name (the bridge, the command
 line, ``viper list``) looks it up here, and :func:`check` asks the entries, before anything is
-built or trimmed, whether a run's maneuver, controller, plant, sensors and estimator fit.
+built or trimmed, whether a run's maneuver, controller, plant, sensors and estimator fit;
+:func:`options` checks a controller's or estimator's options against its options class
+(``"module:Class"``, a :class:`core.options.Options`) and :func:`pair` the disturbance a
+controller reads against what its estimator estimates.
 
 What fits is said in the plants' own terms: a plant describes itself
 (:class:`aircraft.plant.PlantInfo`: the airframe it flies, the states it models); a
