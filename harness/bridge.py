@@ -11,6 +11,9 @@ One run, in order, every plant step ``i`` (t = i * dt):
 
 Lockstep by default: simulated time waits for the controller. ``realtime=True`` paces the
 loop to the wall clock and counts the control steps that missed their deadline.
+``deadline_ms`` gives a controller outside the process (an FMU, a remote peer:
+:mod:`controllers.external`) a wall-clock budget per step: a late answer holds the last
+command and is logged (``deadline_miss``), so the plant never waits longer than that.
 
 Whatever ends the run (its end, a diverged plant, a NaN command, a solver exception,
 Ctrl-C) the sinks are closed with an outcome, so the log is always finalised and readable.
@@ -64,6 +67,9 @@ class RunConfig:
     control_period_s: float = 0.02
     realtime: bool = False
     delay_periods: int = 0  # 0, or 1 for a one-period computation delay
+    #: wall-clock budget of a controller outside the process per step, ms (None: it is
+    #: waited for, up to its own timeout); a late answer holds the last command
+    deadline_ms: float | None = None
     wind: Wind = field(default_factory=Wind)
     #: a constant body-axis moment (roll, pitch, yaw; lbf ft) the plant adds from t = 0, which
     #: no controller models (offset-free tests); plants that cannot apply it refuse it
@@ -166,8 +172,9 @@ class _Sinks:
         for s in self.sinks:
             s.write(topic, t_s, msg)
 
-    def event(self, t_s: float, kind: str, text: str) -> None:
-        self.write(EVENTS, t_s, {"t_s": t_s, "kind": kind, "text": text})
+    def event(self, t_s: float, kind: str, text: str, fields: dict | None = None) -> None:
+        """An event; ``fields``: numbers beside the text (a deadline miss's lateness_s)."""
+        self.write(EVENTS, t_s, {**(fields or {}), "t_s": t_s, "kind": kind, "text": text})
 
     def close(self, outcome: dict) -> None:
         errors = []
@@ -234,7 +241,17 @@ def check_config(cfg: RunConfig) -> Checked:
             raise ValueError(f"alpha target {cfg.target_deg} deg is outside the aerodynamic "
                              f"tables; allowed: {lo:g}..{hi:g} deg")
         man = man.with_target("alpha", cfg.target_deg * DEG)
-    est = registry.check(man, cfg.controller, cfg.plant, cfg.sensors, cfg.estimator)
+    est = registry.check(man, cfg.controller, cfg.plant, cfg.sensors, cfg.estimator,
+                         cfg.controller_options)
+    if cfg.deadline_ms is not None:
+        if not (isinstance(cfg.deadline_ms, int | float) and 0 < cfg.deadline_ms <= 60_000):
+            raise ValueError(f"deadline {cfg.deadline_ms!r} ms; allowed: 0 < ms <= 60000")
+        if not registry.get("controller", cfg.controller).external:
+            outside = [n for n in registry.names("controller")
+                       if registry.get("controller", n).external]
+            raise ValueError(f"a deadline is for controllers outside this process "
+                             f"({', '.join(outside)}); {cfg.controller!r} runs in it and "
+                             "cannot be preempted")
     duration = man.duration_s if cfg.duration_s is None else cfg.duration_s
     if not (duration > 0 and math.isfinite(duration)):
         raise ValueError(f"duration {duration} s must be a positive number")
@@ -242,6 +259,13 @@ def check_config(cfg: RunConfig) -> Checked:
     alt = man.alt_ft if cfg.alt_ft is None else cfg.alt_ft
     fault = faults.load(cfg.fault) if cfg.fault else None
     return Checked(man, est, k, duration, vt, alt, fault)
+
+
+def _close_controller(controller: object, status: str, reason: str) -> list[tuple]:
+    """End an external controller's session (BYE, fmi2Terminate); the events it still has
+    (an answer owed past a deadline and never given). In-process controllers have nothing."""
+    close = getattr(controller, "close", None)
+    return close({"status": status, "reason": reason}) if callable(close) else []
 
 
 def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False) -> RunResult:
@@ -300,6 +324,7 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     # the single-sink case writes straight to the log.
     write = sinks.sinks[0].write if len(sinks.sinks) == 1 else sinks.write
     realtime, delayed, period = cfg.realtime, bool(cfg.delay_periods), cfg.control_period_s
+    budget_s = None if cfg.deadline_ms is None else cfg.deadline_ms * 1e-3
     clock = time.perf_counter
     # plant steps flown, on stderr when it is a terminal (harness.progress)
     shown = bar(n_steps, f"{man.name} with {cfg.controller}", unit="step") if progress else None
@@ -318,7 +343,12 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
                 inp = ControlInput(t, x_hat, meas.surfaces, schedule.at(t), u_hold.copy(),
                                    lim, estimator.disturbance)
                 c1 = clock()
-                u_new, diag = controller.step(inp)
+                if budget_s is None:
+                    u_new, diag = controller.step(inp)
+                else:  # an external controller: its answer, or None when it is late
+                    u_new, diag = controller.step_within(inp, budget_s)
+                    if u_new is None:
+                        u_new, misses = (u_next if delayed else u_hold), misses + 1
                 c2 = clock()
                 u_new = np.array(u_new, float)  # a copy: the controller may reuse its array
                 if u_new.shape != (N_U,) or not math.isfinite(sum(u_new.tolist())):
@@ -332,10 +362,10 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
                                                  e1 - e0))
                 for kind, text in ediag.events:
                     sinks.event(t, kind, text)
-                for kind, text in diag.events:
-                    sinks.event(t, kind, text)
+                for kind, text, *fields in diag.events:
+                    sinks.event(t, kind, text, *fields)
                 n_ctrl += 1
-                if realtime:
+                if realtime and budget_s is None:
                     misses += (clock() - c0) > period
             if fault is not None:
                 lim = fault.limits(t, state.surfaces)
@@ -361,6 +391,8 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
         if shown is not None:
             shown.close()
         t_end = i * dt
+        for kind, text, *fields in _close_controller(controller, status, reason):
+            sinks.event(t_end, kind, text, *fields)
         if status != "ok":
             sinks.event(t_end, "run_aborted", reason)
         else:

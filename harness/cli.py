@@ -206,6 +206,10 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--delay", action="store_true", help="model a one-period computation delay")
     p.add_argument("--realtime", action="store_true",
                    help="pace to the wall clock and count deadline misses")
+    p.add_argument("--deadline-ms", type=_bounded(0, 60_000.0, "ms"),
+                   help="wall-clock budget per control step of a controller outside this "
+                   "process (fmu, remote), ms: a late answer holds the last command and is "
+                   "logged as a deadline_miss (default: wait for it, up to its timeout_s)")
     p.add_argument("--turbulence", type=int, default=0, choices=range(8), metavar="0..7",
                    help="JSBSim milspec turbulence severity 0..7 (seeded)")
     p.add_argument("--wind", type=_finite, nargs=3, metavar=("N", "E", "D"),
@@ -247,6 +251,7 @@ def cmd_run(a: argparse.Namespace) -> int:
         vt_fps=a.vt, alt_ft=a.alt, target_deg=a.target_deg, seed=a.seed, fault=a.fault,
         sensors=a.sensors, estimator=a.estimator, plant_rate_hz=a.plant_rate,
         control_period_s=a.control_period, realtime=a.realtime, delay_periods=int(a.delay),
+        deadline_ms=a.deadline_ms,
         wind=wind,
         moment_disturbance_lbsft=tuple(a.moment_disturbance or (0.0, 0.0, 0.0)),
         controller_options=_options(a.option, "--option"),
@@ -316,6 +321,70 @@ def _rerun_sinks(a: argparse.Namespace, cfg) -> list:
     if a.rerun_connect:
         return [RerunSink(name, mode="connect", url=a.rerun_connect)]
     return [RerunSink(name, mode="spawn")]
+
+
+# --------------------------------------------------------------------------- co-simulation
+
+
+def _add_serve(sub: argparse._SubParsersAction) -> None:
+    from harness.registry import names
+
+    p = sub.add_parser("serve-controller", help="run a registered controller as the peer of "
+                       "`viper run --controller remote` (the lockstep socket)",
+                       description="Listen at an address and fly each run that connects with "
+                       "a registered controller, designed from the context the harness's "
+                       "HELLO carries (docs/wire-protocol.md); one run at a time.",
+                       epilog=EXIT_CODES)
+    p.add_argument("controller", help="one of: " + ", ".join(
+        n for n in names("controller") if n not in ("remote", "fmu")))
+    p.add_argument("--listen", required=True, metavar="ADDRESS",
+                   help="unix:/path/to.sock or tcp:HOST:PORT")
+    p.add_argument("--option", type=_key_value, action="append", metavar="KEY=VALUE",
+                   help="a controller option, as viper run's (a run's peer_options override "
+                   "it)")
+    p.add_argument("--once", action="store_true", help="exit after one run")
+    p.set_defaults(func=cmd_serve)
+
+
+def cmd_serve(a: argparse.Namespace) -> int:
+    from controllers.wire import parse_address
+    from harness import registry
+    from harness.serve import serve
+
+    if registry.get("controller", a.controller).external:
+        raise UserError(f"controller {a.controller!r} runs outside this process already; "
+                        "allowed: one that runs in it")
+    parse_address(a.listen)
+    serve(a.listen, a.controller, _options(a.option, "--option"), once=a.once)
+    return EXIT_OK
+
+
+def _add_export_fmu(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("export-fmu", help="write a viper controller as an FMI 2.0 "
+                       "co-simulation FMU (pythonfmu)",
+                       description="Write a registered controller as an FMU that follows the "
+                       "fmu controller's naming convention (controllers/fmu.py): it designs "
+                       "itself from the viper_context parameter, as the bridge would.")
+    p.add_argument("controller", help="a controller that runs in this process, e.g. lqr")
+    p.add_argument("--out", type=Path, required=True, help="the .fmu file to write")
+    p.add_argument("--option", type=_key_value, action="append", metavar="KEY=VALUE",
+                   help="a controller option baked into the FMU")
+    p.set_defaults(func=cmd_export_fmu)
+
+
+def cmd_export_fmu(a: argparse.Namespace) -> int:
+    from harness import registry
+    from harness.outputs import check_file, make_parents
+
+    registry.get("controller", a.controller)
+    out = make_parents(check_file(a.out, "FMU", ".fmu"), "FMU")
+    try:
+        from harness.fmu_export import controller_fmu
+    except ModuleNotFoundError as e:
+        raise UserError(f"viper export-fmu needs {e.name}, which is not installed; install the "
+                        "'fmi' extra: pip install -e '.[fmi]'") from None
+    print(f"fmu: {controller_fmu(a.controller, out, _options(a.option, '--option'))}")
+    return EXIT_OK
 
 
 # --------------------------------------------------------------------------- replay
@@ -529,6 +598,8 @@ def _fits(section: str, d: dict) -> str:
         flown = "; ".join(f"{c} on {', '.join(ps)}" for c, ps in by_c.items())
         return f"steers {', '.join(d['steers'])}; flown by: {flown or 'nothing registered'}"
     if section == "controllers":
+        if d.get("external"):
+            return "any plant; tracks what the controller outside this process tracks"
         if not any(d["tracks"].values()):
             return "any plant; tracks nothing (flies open loop)"
         by_t: dict[tuple[str, ...], list[str]] = {}
@@ -717,8 +788,8 @@ def _check_study_out(args: argparse.Namespace) -> None:
 
 
 SUBCOMMANDS: list[Callable[[argparse._SubParsersAction], None]] = [
-    _add_run, _add_replay, _add_metrics, _add_plot, _add_trim, _add_list, _add_recover,
-    _add_studies, _add_analyze, _add_surrogates,
+    _add_run, _add_serve, _add_export_fmu, _add_replay, _add_metrics, _add_plot, _add_trim,
+    _add_list, _add_recover, _add_studies, _add_analyze, _add_surrogates,
 ]
 
 

@@ -254,6 +254,21 @@ def compute_metrics(control: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def deadline_metrics(run: Any) -> dict[str, Any]:
+    """A controller outside the process against its per-step deadline (``viper run
+    --deadline-ms``), from the log: ``deadline_ms`` (None: no deadline), ``held_steps`` (the
+    control steps that held the last command: /control status "deadline_miss"),
+    ``late_answers`` (the deadline_miss events: answers that came late, or never),
+    ``never_answered``, ``worst_lateness_ms`` (the latest answer that came)."""
+    deadline = (run.metadata.get("run") or {}).get("deadline_ms")
+    late = [e for e in run.events if e.get("kind") == "deadline_miss"]
+    lateness = [float(e["lateness_s"]) for e in late if e.get("lateness_s") is not None]
+    return {"deadline_ms": deadline,
+            "held_steps": sum(s == "deadline_miss" for s in run.control.get("status", [])),
+            "late_answers": len(late), "never_answered": len(late) - len(lateness),
+            "worst_lateness_ms": max(lateness) * 1e3 if lateness else None}
+
+
 def _final(v: np.ndarray, t: np.ndarray, window_s: float = 0.5) -> float:
     """Mean of ``v`` over the last ``window_s`` of the run (a single sample is too noisy)."""
     return float(np.mean(v[t >= t[-1] - window_s]))
@@ -321,6 +336,7 @@ def run_metrics(run: Any, merge_s: float = MERGE_S) -> dict[str, Any]:
         out[name] = step_metrics(t, y, r, merge_s)
     out["limit_violations"] = limit_violations(plant)
     out["compute"] = compute_metrics(control)
+    out["deadline"] = deadline_metrics(run)
     out["events"] = dict(Counter(e.get("kind", "?") for e in run.events))
     out["outcome"] = run.metadata.get("outcome", {}).get("status")
     out["criteria"] = _maneuver_criteria(run, out)
@@ -369,6 +385,8 @@ def units(signals: list[str], criteria: dict[str, Any]) -> dict[str, Any]:
             "reported_median_ms", "estimator_time_median_ms", "estimator_time_max_ms",
             "iterations_median", "control_steps")},
         "criteria": {c: _unit_of_name(c) for c in criteria},
+        "deadline": {"deadline_ms": "ms", "held_steps": "control steps", "late_answers": "",
+                     "never_answered": "", "worst_lateness_ms": "ms"},
     }
 
 

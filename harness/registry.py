@@ -55,6 +55,12 @@ class Entry:
     estimators: tuple[str, ...] = ()  # controller: estimators it works with (empty: any)
     sensors: tuple[str, ...] = ()  # estimator: sensor presets it works with
     estimator: str = ""  # sensor preset: the estimator a run gets unless it names one
+    #: controller: runs outside this process (an FMU, a remote peer); what it tracks is its
+    #: own business (checked by ``precheck`` or at its handshake), and it may have a deadline
+    external: bool = False
+    #: controller: ``"module:callable"`` called as ``f(options, maneuver, plant_info)`` before
+    #: anything is built or trimmed; raises ``ValueError`` naming what does not fit
+    precheck: str = ""
     kwargs: Mapping[str, Any] = field(default_factory=dict, hash=False)
 
 
@@ -95,6 +101,14 @@ ENTRIES: dict[tuple[str, str], Entry] = {(e.kind, e.name): e for e in (
           "chapter-3 fault detector (ch. 6.5)", "controllers.nmpc:make",
           tracks={_F16: ("alpha", "beta", "phi")}, lateral=True,
           kwargs={"smpc": True, "fd": True}),
+    Entry("controller", "remote", "a controller in another process, any language, over the "
+          "lockstep socket (options address, timeout_s; docs/wire-protocol.md)",
+          "controllers.remote:make", tracks={ANY: ()}, lateral=True, external=True,
+          precheck="controllers.remote:precheck"),
+    Entry("controller", "fmu", "an FMI 2.0 co-simulation FMU as the controller, through fmpy "
+          "(option path; its variables named by the convention of controllers/fmu.py)",
+          "controllers.fmu:make", tracks={ANY: ()}, lateral=True, external=True,
+          precheck="controllers.fmu:precheck"),
     Entry("controller", "replay", "replays a command time series open loop on the F-16 "
           "(options t_s, u, start_s; viper bound flies its optimum with it)",
           "controllers.replay:make", tracks={_F16: ()}, lateral=True),
@@ -185,6 +199,8 @@ def _misfit(man: Maneuver, controller: Entry, plant: str, info: PlantInfo) -> st
         why = " (it has no lateral axis)" if _LATERAL & set(unmodelled) else ""
         return (f"plant {plant!r} does not model {', '.join(unmodelled)}{why}, which "
                 f"{man.name} steers")
+    if controller.external:  # its precheck or handshake says
+        return None
     tracks = controller.tracks.get(info.airframe, controller.tracks.get(ANY))
     if tracks is None:
         return (f"controller {controller.name!r} has no design model for plant {plant!r} "
@@ -203,7 +219,7 @@ def flown_by(man: Maneuver) -> list[tuple[str, str]]:
     out = []
     for c in names("controller"):
         e = get("controller", c)
-        if not any(e.tracks.values()):
+        if not any(e.tracks.values()) or e.external:
             continue
         out += [(c, p) for p in names("plant") if _misfit(man, e, p, plant_info(p)) is None]
     return out
@@ -229,14 +245,15 @@ def _what_works(man: Maneuver, controller: str, plant: str) -> str:
 
 
 def check(man: Maneuver, controller: str, plant: str, sensors: str,
-          estimator: str | None = None) -> str:
+          estimator: str | None = None, options: Mapping[str, Any] | None = None) -> str:
     """Refuse a combination that cannot fly, with one line naming what would; return the
     estimator the run gets (``estimator``, or the sensor preset's default).
 
     Checked: every name is registered; the sensor preset's estimator exists and works with
     the preset; the controller works with that estimator; the plant models every signal the
     maneuver steers; the controller has a design model for the plant's airframe and tracks
-    every steered signal there (unless it tracks nothing at all: ``hold``).
+    every steered signal there (unless it tracks nothing at all: ``hold``); an external
+    controller's ``precheck`` with its ``options`` (an FMU's variables against the maneuver).
     """
     c, s = get("controller", controller), get("sensors", sensors)
     info = plant_info(plant)
@@ -255,6 +272,9 @@ def check(man: Maneuver, controller: str, plant: str, sensors: str,
     why = _misfit(man, c, plant, info)
     if why is not None:
         raise ValueError(f"{why}; {_what_works(man, controller, plant)}")
+    if c.precheck:
+        module, attr = c.precheck.split(":")
+        getattr(importlib.import_module(module), attr)(dict(options or {}), man, info)
     return est
 
 
@@ -269,7 +289,7 @@ def describe() -> dict[str, dict[str, dict[str, Any]]]:
                      lateral=info.lateral, alpha_range_deg=info.alpha_range_deg)
         elif kind == "controller":
             d.update(tracks=controller_tracks(name), lateral=e.lateral,
-                     estimators=list(e.estimators) or "any")
+                     estimators=list(e.estimators) or "any", external=e.external)
         elif kind == "estimator":
             d.update(sensors=list(e.sensors))
         elif kind == "sensors":

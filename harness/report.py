@@ -189,11 +189,25 @@ def table(runs: list[Any], metrics: list[dict[str, Any]]) -> str:
     if any(c.get("estimator_time_median_ms") is not None for c in comp):
         row("estimator step time", [_time_cell(c.get("estimator_time_median_ms"),
                                                c.get("estimator_time_max_ms")) for c in comp])
+    dl = [m.get("deadline") or {} for m in metrics]
+    if any(d.get("deadline_ms") is not None for d in dl):
+        row("deadline", [_deadline_cell(d) for d in dl])
     row("control steps, status", [
         f"{c.get('control_steps', 0)}: " + (", ".join(f"{k} {v}" for k, v in
                                                       (c.get("status") or {}).items()) or "-")
         for c in comp])
     return _render(rows)
+
+
+def _deadline_cell(d: dict[str, Any]) -> str:
+    if d.get("deadline_ms") is None:
+        return "-"
+    text = f"{d['deadline_ms']:g} ms: {d.get('held_steps', 0)} steps held the last command"
+    if d.get("worst_lateness_ms") is not None:
+        text += f", worst answer {d['worst_lateness_ms']:.2f} ms late"
+    if d.get("never_answered"):
+        text += f", {d['never_answered']} never answered"
+    return text
 
 
 def _render(rows: list[tuple[str, list[str] | None]]) -> str:
@@ -227,6 +241,10 @@ def verdict(run: Any, m: dict[str, Any]) -> str:
                  f"{len(crit)} passed)"
     else:
         judged = f"all {len(crit)} criteria passed"
+    dl = m.get("deadline") or {}
+    if dl.get("held_steps"):
+        judged += (f"; {dl['held_steps']} control steps missed the {dl['deadline_ms']:g} ms "
+                   "deadline")
     return f"verdict: {text if status != 'ok' else 'completed'}; {judged}"
 
 

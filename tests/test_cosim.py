@@ -1,0 +1,284 @@
+"""Co-simulation over the lockstep socket: real sockets, real processes (viper serve-controller,
+a C peer built by gcc), the real JSBSim plant, logs read back with the mcap reader."""
+
+from __future__ import annotations
+
+import contextlib
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from aircraft.states import S, U
+from controllers import wire
+from harness.bridge import RunConfig, run
+from harness.cli import main
+from harness.log import read_run
+from harness.metrics import run_metrics
+from harness.report import verdict
+
+ROOT = Path(__file__).resolve().parents[1]
+KA, KQ = 0.5, 0.2  # tests/c/viper_peer.c's law
+
+
+@pytest.fixture(scope="session")
+def c_peer(tmp_path_factory) -> Path:
+    """tests/c/viper_peer.c, compiled by gcc."""
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        pytest.skip("gcc is not installed")
+    exe = tmp_path_factory.mktemp("c") / "viper_peer"
+    subprocess.run([gcc, "-std=c11", "-O2", "-Wall", "-Wextra", "-Werror", "-ffp-contract=off",
+                    "-o", str(exe), str(ROOT / "tests/c/viper_peer.c")], check=True)
+    return exe
+
+
+@contextlib.contextmanager
+def listening(cmd: list[str], sock: Path, timeout_s: float = 60.0):
+    """Start a peer process and wait until its socket exists; kill it afterwards."""
+    with contextlib.suppress(FileNotFoundError):
+        sock.unlink()
+    p = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    try:
+        t_end = time.monotonic() + timeout_s
+        while not sock.exists():
+            assert p.poll() is None, f"the peer exited: {p.stderr.read()}"
+            assert time.monotonic() < t_end, "the peer never listened"
+            time.sleep(0.02)
+        yield p
+    finally:
+        if p.poll() is None:
+            p.kill()
+        p.wait(10)
+
+
+def served(name: str, sock: Path, *args: str):
+    return listening([sys.executable, "-m", "harness.cli", "serve-controller", name, "--listen",
+                      f"unix:{sock}", "--once", *args], sock)
+
+
+def _cfg(tmp_path, name, controller="remote", duration_s=2.0, **kw) -> RunConfig:
+    return RunConfig(maneuver="pullup", controller=controller, duration_s=duration_s,
+                     out=tmp_path / f"{name}.mcap", **kw)
+
+
+def _remote(tmp_path, name, sock, **kw) -> RunConfig:
+    opts = {"address": f"unix:{sock}", **kw.pop("options", {})}
+    return _cfg(tmp_path, name, controller_options=opts, **kw)
+
+
+def _c_law(log) -> np.ndarray:
+    """viper_peer.c's elevator, computed here from what the log says it was sent."""
+    e0 = np.array(log.metadata["run"]["trim_u"])[U.ELEVATOR]
+    x, r = log.control["x_hat"], log.control["ref"]["alpha"]
+    return e0 + KA * (x[:, S.ALPHA] - r) + KQ * x[:, S.Q]
+
+
+# ------------------------------------------------------------------------ the protocol page
+def test_the_protocol_page_holds_the_codes_tables():
+    page = (ROOT / "docs/wire-protocol.md").read_text()
+    for block in wire.field_table().split("\n\n"):
+        assert block in page, f"docs/wire-protocol.md lacks (or differs from):\n{block}"
+    assert f"version {wire.VERSION}" in page
+    assert wire.step_length(3) == 8 * (1 + 11 + 4 + 3 + 3 * 4)
+
+
+# --------------------------------------------------------------------------- the LQR remote
+def test_lqr_served_remotely_flies_the_in_process_lqr_to_the_bit(tmp_path):
+    sock = tmp_path / "lqr.sock"
+    here = read_run(run(_cfg(tmp_path, "here", controller="lqr")).log_path)
+    with served("lqr", sock) as p:
+        res = run(_remote(tmp_path, "there", sock, options={"controller": "lqr"}))
+        assert p.wait(30) == 0
+    there = read_run(res.log_path)
+    assert res.status == "ok"
+    np.testing.assert_array_equal(there.control["u_cmd"], here.control["u_cmd"])
+    np.testing.assert_array_equal(there.plant["x"], here.plant["x"])  # the same truth
+    np.testing.assert_array_equal(there.control["extra"]["z_alpha_deg_s"],
+                                  here.control["extra"]["z_alpha_deg_s"])
+    assert there.control["status"] == here.control["status"]
+    ev = [e for e in there.events if e["kind"] == "controller_connected"]
+    assert len(ev) == 1 and ev[0]["text"].startswith("lqr at unix:")
+
+
+def test_a_peer_running_another_controller_than_asked_is_refused(tmp_path, capsys):
+    sock = tmp_path / "hold.sock"
+    with served("hold", sock):
+        code = main(["run", "pullup", "--controller", "remote", "--option",
+                     f"address=unix:{sock}", "--option", "controller=lqr", "--out",
+                     str(tmp_path / "x.mcap")])
+    err = capsys.readouterr().err
+    assert code == 2 and "runs 'hold', not 'lqr'" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_over_tcp_the_served_hold_holds_the_trim(tmp_path):
+    with socket.socket() as probe:  # a free port on the loopback
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    p = subprocess.Popen([sys.executable, "-m", "harness.cli", "serve-controller", "hold",
+                          "--listen", f"tcp:127.0.0.1:{port}", "--once"],
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        assert "listening at" in p.stderr.readline()
+        res = run(_cfg(tmp_path, "tcp", duration_s=1.0,
+                       controller_options={"address": f"tcp:127.0.0.1:{port}"}))
+        assert p.wait(30) == 0
+    finally:
+        if p.poll() is None:
+            p.kill()
+    log = read_run(res.log_path)
+    assert res.status == "ok" and len(log.control["t_s"]) == 50
+    np.testing.assert_array_equal(log.control["u_cmd"],
+                                  np.tile(log.metadata["run"]["trim_u"], (50, 1)))
+
+
+# --------------------------------------------------------------------------------- C peer
+def test_a_c_peer_flies_its_law_exactly(tmp_path, c_peer):
+    sock = tmp_path / "c.sock"
+    with listening([str(c_peer), str(sock)], sock) as p:
+        res = run(_remote(tmp_path, "c", sock))
+        assert p.wait(10) == 0  # it got BYE and exited cleanly
+    log = read_run(res.log_path)
+    assert res.status == "ok" and res.control_steps == 100
+    # what C computed from what it was sent is what Python computes from the log, to the bit
+    np.testing.assert_array_equal(log.control["u_cmd"][:, U.ELEVATOR], _c_law(log))
+    np.testing.assert_array_equal(log.control["u_cmd"][:, U.THROTTLE],
+                                  log.metadata["run"]["trim_u"][U.THROTTLE])
+    alpha_deg = np.degrees(log.plant["x"][:, S.ALPHA])
+    assert alpha_deg[-1] > alpha_deg[0] + 5  # it follows the pull-up's reference up
+
+
+def test_a_peer_that_answers_late_holds_the_command_and_stays_in_step(tmp_path, c_peer):
+    """The answer to step 10 comes 125 ms late against a 50 ms deadline: steps 10 and 11 hold
+    the last command, the late answer is discarded and logged with its lateness (~75 ms), and
+    every step that got an answer got its own (the law matches step by step: no step took
+    another's). A loaded machine may make the peer miss another step now and then; each such
+    step holds too, and is counted."""
+    sock = tmp_path / "late.sock"
+    with listening([str(c_peer), str(sock), "--sleep-at", "10", "--sleep-ms", "125"], sock):
+        res = run(_remote(tmp_path, "late", sock, deadline_ms=50.0))
+    log = read_run(res.log_path)
+    status = log.control["status"]
+    missed = [k for k, s in enumerate(status) if s == "deadline_miss"]
+    assert res.status == "ok" and res.deadline_misses == len(missed)
+    assert {10, 11} <= set(missed)
+    u = log.control["u_cmd"]
+    for k in missed:
+        np.testing.assert_array_equal(u[k], u[k - 1])
+    ok = [k for k, s in enumerate(status) if s == "ok"]
+    assert len(ok) == 100 - len(missed)
+    np.testing.assert_array_equal(u[ok, U.ELEVATOR], _c_law(log)[ok])
+    (miss,) = [e for e in log.events if e["kind"] == "deadline_miss" and e["step"] == 10]
+    assert miss["held_steps"] >= 2 and miss["t_step_s"] == pytest.approx(0.2)
+    assert 0.05 < miss["lateness_s"] < 0.5  # slept 125 ms from a 50 ms deadline
+    m = run_metrics(log)
+    assert m["deadline"]["held_steps"] == len(missed) and m["deadline"]["late_answers"] >= 1
+    assert f"{len(missed)} control steps missed the 50 ms deadline" in verdict(log, m)
+
+
+def test_a_peer_killed_mid_run_aborts_the_run_with_its_log_readable(tmp_path, c_peer, capsys):
+    sock = tmp_path / "dies.sock"
+    out = tmp_path / "dies.mcap"
+    with listening([str(c_peer), str(sock), "--die-at", "20"], sock) as p:
+        code = main(["run", "pullup", "--controller", "remote", "--option",
+                     f"address=unix:{sock}", "--duration", "2", "--out", str(out), "--quiet"])
+        assert p.wait(10) == -signal.SIGKILL
+    err = capsys.readouterr().err
+    assert code == 3 and "the peer closed the connection" in err and str(out) in err
+    log = read_run(out)
+    assert log.metadata["outcome"]["status"] == "aborted"
+    assert len(log.control["t_s"]) == 20  # steps 0..19 answered, 20 never
+    assert log.events[-1]["kind"] == "run_aborted"
+
+
+def test_a_malformed_message_aborts_the_run_naming_it(tmp_path, c_peer):
+    sock = tmp_path / "garbage.sock"
+    with listening([str(c_peer), str(sock), "--garbage-at", "5"], sock):
+        res = run(_remote(tmp_path, "garbage", sock))
+    assert res.status == "aborted" and "malformed message" in res.reason
+    assert len(read_run(res.log_path).control["t_s"]) == 5
+
+
+def test_a_hung_peer_without_a_deadline_times_out(tmp_path, c_peer):
+    sock = tmp_path / "hung.sock"
+    with listening([str(c_peer), str(sock), "--sleep-at", "3", "--sleep-ms", "60000"], sock):
+        t0 = time.perf_counter()
+        res = run(_remote(tmp_path, "hung", sock, options={"timeout_s": 0.5}))
+        assert time.perf_counter() - t0 < 30
+    assert res.status == "aborted" and "no answer to step 3" in res.reason
+    assert len(read_run(res.log_path).control["t_s"]) == 3
+
+
+def test_a_version_mismatch_at_the_handshake_is_one_line_and_no_log(tmp_path, c_peer, capsys):
+    sock = tmp_path / "v2.sock"
+    out = tmp_path / "v2.mcap"
+    with listening([str(c_peer), str(sock), "--version", "2"], sock):
+        code = main(["run", "pullup", "--controller", "remote", "--option",
+                     f"address=unix:{sock}", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1 and not out.exists()
+    assert "speaks protocol version 2; this side speaks 1" in err
+
+
+def test_the_server_answers_another_versions_hello_with_an_error(tmp_path):
+    sock = tmp_path / "srv.sock"
+    with served("hold", sock) as p:
+        s = socket.socket(socket.AF_UNIX)
+        s.connect(str(sock))
+        s.sendall(wire.frame(wire.HELLO, 0, b"\0" * 20, version=7))
+        s.settimeout(10)
+        data = s.recv(4096)
+        s.close()
+        assert p.wait(30) == 0  # it refused that run and, --once, exited
+    magic, version, kind, _, n = wire.HEADER.unpack(data[:16])
+    assert (magic, version, kind) == (wire.MAGIC, 1, wire.ERROR)
+    assert b"version 7; this side speaks 1" in data[16:16 + n]
+
+
+# ---------------------------------------------------------------------------- bad input
+def test_nobody_listening_is_a_one_line_error_before_anything_is_written(tmp_path, capsys):
+    out = tmp_path / "none.mcap"
+    code = main(["run", "pullup", "--controller", "remote", "--option",
+                 f"address=unix:{tmp_path / 'nobody.sock'}", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and "cannot connect to the remote controller" in err
+    assert len(err.splitlines()) == 1 and not out.exists()
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--controller", "lqr", "--deadline-ms", "5"], "a deadline is for controllers outside"),
+    (["--controller", "remote", "--option", "address=udp:x"], "allowed: unix:/path/to.sock"),
+    (["--controller", "remote"], "needs --option address="),
+    (["--controller", "remote", "--option", "address=unix:/x", "--option", "adress=1"],
+     "unknown option(s) ['adress']"),
+    (["--controller", "remote", "--option", "address=unix:/x", "--deadline-ms", "0"],
+     "--deadline-ms"),
+])
+def test_bad_cosim_input_is_refused_in_one_line(tmp_path, capsys, args, says):
+    out = tmp_path / "bad.mcap"
+    try:
+        code = main(["run", "pullup", *args, "--out", str(out)])
+    except SystemExit as e:  # argparse's own refusal
+        code = e.code
+    err = capsys.readouterr().err
+    assert code == 2 and says in err and len(err.splitlines()) == 1 and not out.exists()
+
+
+def test_serve_controller_refuses_an_unknown_controller(capsys):
+    assert main(["serve-controller", "nope", "--listen", "unix:/tmp/x.sock"]) == 2
+    assert "unknown controller 'nope'" in capsys.readouterr().err
+
+
+def test_addresses():
+    assert wire.parse_address("unix:/tmp/a.sock") == (socket.AF_UNIX, "/tmp/a.sock")
+    assert wire.parse_address("tcp:127.0.0.1:5555") == (socket.AF_INET, ("127.0.0.1", 5555))
+    for bad in ("tcp:host", "tcp:host:0", "unix:", "/tmp/a.sock"):
+        with pytest.raises(ValueError, match="allowed"):
+            wire.parse_address(bad)
