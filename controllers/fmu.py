@@ -10,7 +10,8 @@ name                        causality    value
 ``x_<state>``               input        the estimate of that state (``x_alpha``, ``x_vt``)
 ``surface_<input>``         input        the surface position the sensors report
 ``ref_<signal>``            input        the maneuver's reference (``ref_alpha``); one for
-                                         every signal the maneuver steers is required
+                                         every signal the maneuver steers is required (an
+                                         FMU with no ``ref_`` at all flies open loop)
 ``u_prev_<input>``          input        the command held since the last step
 ``lim_lo_<input>``,         input        the position limits in force (faults move them)
 ``lim_hi_<input>``
@@ -126,8 +127,9 @@ def _model_description(path: str) -> Any:
     try:
         md = read_model_description(path)
     except Exception as e:
+        why = " ".join(str(e).split())
         raise ValueError(f"fmu {path!r} is not a readable FMU ({type(e).__name__}: "
-                         f"{str(e).splitlines()[0] if str(e) else ''})") from None
+                         f"{why[:300]})") from None
     if md.fmiVersion != "2.0":
         raise ValueError(f"fmu {path!r} is FMI {md.fmiVersion}; allowed: FMI 2.0")
     if md.coSimulation is None:
@@ -178,7 +180,7 @@ def map_variables(md: Any, path: str, man: Maneuver, parameters: dict[str, Any])
             raise refuse(f"u_{name} is a {v.causality} {v.type}; allowed: an output Real")
         outputs.append(v.valueReference)
     have_refs = {s for _, p, s in inputs if p == "ref_"}
-    for s in man.steered:
+    for s in man.steered if have_refs else ():  # none at all: it flies open loop (as hold)
         if s not in have_refs:
             raise refuse(f"no input ref_{s} for {s}, which {man.name} steers")
     ctx_var = by_name.get(CONTEXT_PARAMETER)

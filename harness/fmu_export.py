@@ -19,7 +19,7 @@ from typing import Any
 
 from harness import registry
 
-_CONTROLLER_SLAVE = '''"""A viper controller as an FMI 2.0 co-simulation slave (viper export-fmu)."""
+_CONTROLLER_SLAVE = '''"""A viper controller as an FMI 2.0 co-simulation slave (export-fmu)."""
 
 import json
 
