@@ -161,7 +161,7 @@ def test_fmu_options_are_checked(tmp_path):
                        ({"path": str(tmp_path / "none.fmu")}, "does not exist"),
                        ({"path": __file__}, "is not a readable FMU"),
                        ({"path": __file__, "gain": 1}, "unknown option(s) ['gain']")):
-        with pytest.raises(ValueError, match=".") as e:
+        with pytest.raises(ValueError) as e:
             check_config(RunConfig(controller="fmu", controller_options=opts))
         assert says in str(e.value)
 
