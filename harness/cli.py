@@ -360,12 +360,15 @@ def cmd_serve(a: argparse.Namespace) -> int:
 
 
 def _add_export_fmu(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("export-fmu", help="write a viper controller as an FMI 2.0 "
-                       "co-simulation FMU (pythonfmu)",
+    p = sub.add_parser("export-fmu", help="write a viper controller, or the JSBSim F-16, as an "
+                       "FMI 2.0 co-simulation FMU (pythonfmu)",
                        description="Write a registered controller as an FMU that follows the "
                        "fmu controller's naming convention (controllers/fmu.py): it designs "
-                       "itself from the viper_context parameter, as the bridge would.")
-    p.add_argument("controller", help="a controller that runs in this process, e.g. lqr")
+                       "itself from the viper_context parameter, as the bridge would. Or "
+                       "'plant': the JSBSim F-16 with its sensors, faults and wind, for another "
+                       "master to fly (its variables: harness/fmu_export.py).")
+    p.add_argument("controller", help="a controller that runs in this process (e.g. lqr), or "
+                   "'plant'")
     p.add_argument("--out", type=Path, required=True, help="the .fmu file to write")
     p.add_argument("--option", type=_key_value, action="append", metavar="KEY=VALUE",
                    help="a controller option baked into the FMU")
@@ -376,14 +379,22 @@ def cmd_export_fmu(a: argparse.Namespace) -> int:
     from harness import registry
     from harness.outputs import check_file, make_parents
 
-    registry.get("controller", a.controller)
+    if a.controller != "plant":
+        registry.get("controller", a.controller)
+    elif a.option:
+        raise UserError("viper export-fmu plant takes no --option; its parameters are the FMU's "
+                        "(vt_fps, alt_ft, seed, sensors, fault, wind_*_fps, ...)")
     out = make_parents(check_file(a.out, "FMU", ".fmu"), "FMU")
     try:
-        from harness.fmu_export import controller_fmu
+        import pythonfmu  # noqa: F401
+
+        from harness.fmu_export import controller_fmu, plant_fmu
     except ModuleNotFoundError as e:
         raise UserError(f"viper export-fmu needs {e.name}, which is not installed; install the "
                         "'fmi' extra: pip install -e '.[fmi]'") from None
-    print(f"fmu: {controller_fmu(a.controller, out, _options(a.option, '--option'))}")
+    built = (plant_fmu(out) if a.controller == "plant"
+             else controller_fmu(a.controller, out, _options(a.option, "--option")))
+    print(f"fmu: {built}")
     return EXIT_OK
 
 

@@ -1,5 +1,11 @@
 """FMUs of viper's own parts, built with pythonfmu (``viper export-fmu``).
 
+``plant_fmu("F16.fmu")``: the JSBSim F-16 with its sensors, faults and wind as an FMI 2.0
+co-simulation FMU, for another master to fly (:data:`PLANT_PARAMETERS`, :func:`plant_variables`;
+see below). Stepped at the control period with the command held, it does what the bridge does
+between two control steps, to the bit: the fault schedule's limits every plant step, the plant
+step, the sensors sampled once at the end.
+
 ``controller_fmu("lqr", "LQR.fmu")``: any registered controller as an FMI 2.0 co-simulation
 FMU whose variables follow :mod:`controllers.fmu`'s naming convention, so the ``fmu``
 controller flies it (and another master can: it reads the ``viper_context`` parameter, the
@@ -98,6 +104,146 @@ class {cls}(Fmi2Slave):
 '''
 
 
+#: The plant FMU's parameters: name -> (FMI type, default, what).
+PLANT_PARAMETERS: dict[str, tuple[str, Any, str]] = {
+    "vt_fps": ("Real", 500.0, "trim true airspeed, ft/s"),
+    "alt_ft": ("Real", 15000.0, "trim altitude, ft"),
+    "plant_rate_hz": ("Real", 100.0, "plant steps per second (a doStep is a whole number)"),
+    "wind_north_fps": ("Real", 0.0, "steady wind, NED, ft/s"),
+    "wind_east_fps": ("Real", 0.0, "steady wind, NED, ft/s"),
+    "wind_down_fps": ("Real", 0.0, "steady wind, NED, ft/s"),
+    "seed": ("Integer", 0, "seeds sensor noise and turbulence"),
+    "turbulence": ("Integer", 0, "JSBSim milspec severity 0..7"),
+    "sensors": ("String", "full", "sensor preset: full, alpha-psi, truth"),
+    "fault": ("String", "", "a shipped fault schedule's name or a TOML path; empty: none"),
+}
+
+
+def plant_variables() -> tuple[list[str], list[str]]:
+    """The plant FMU's inputs (the command) and outputs, in value-reference order: the truth
+    ``x_<state>``, the measurement ``y_<state>`` (NaN: not measured) and ``surface_<input>``
+    (measured), the actual positions ``pos_<input>``, the limits in force ``lim_lo_``,
+    ``lim_hi_``, and the trim ``trim_x_<state>``, ``trim_u_<input>``; then the parameters."""
+    from aircraft.states import INPUT_NAMES, STATE_NAMES
+
+    outputs = [f"{p}{s}" for p in ("x_", "y_") for s in STATE_NAMES]
+    outputs += [f"{p}{u}" for p in ("surface_", "pos_", "lim_lo_", "lim_hi_")
+                for u in INPUT_NAMES]
+    outputs += [f"trim_x_{s}" for s in STATE_NAMES] + [f"trim_u_{u}" for u in INPUT_NAMES]
+    return [f"u_{u}" for u in INPUT_NAMES], outputs
+
+
+_PLANT_SLAVE = '''"""The JSBSim F-16 with sensors, faults and wind, as an FMI 2.0 slave (export-fmu)."""
+
+import math
+
+import numpy as np
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
+
+INPUTS = {inputs!r}
+OUTPUTS = {outputs!r}
+PARAMETERS = {parameters!r}
+TYPES = {{"Real": Real, "Integer": Integer, "String": String}}
+
+
+class ViperF16(Fmi2Slave):
+    description = "viper: the JSBSim F-16 with its sensors, faults and wind"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self._v = np.zeros(len(INPUTS) + len(OUTPUTS))
+        for n in INPUTS:
+            self.register_variable(Real(n, causality=Fmi2Causality.input))
+        for n in OUTPUTS:
+            self.register_variable(Real(n, causality=Fmi2Causality.output))
+        self._p = {{}}
+        for name, (kind, default, what) in PARAMETERS.items():
+            setattr(self, name, default)
+            self.register_variable(TYPES[kind](name, causality=Fmi2Causality.parameter,
+                                               variability=Fmi2Variability.fixed,
+                                               description=what))
+        self._n = len(self._v)
+
+    # Value references: inputs, outputs (the array), then the parameters (attributes).
+    def set_real(self, vrs, values):
+        for vr, v in zip(vrs, values):
+            if vr < len(INPUTS):
+                self._v[vr] = v
+            else:
+                self.vars[vr].setter(v)
+
+    def get_real(self, vrs):
+        return [float(self._v[vr]) if vr < self._n else float(self.vars[vr].getter())
+                for vr in vrs]
+
+    def exit_initialization_mode(self):
+        from aircraft.jsbsim_plant import JSBSimPlant
+        from aircraft.plant import SurfaceLimits, Wind
+        from aircraft.sensors import Sensors
+        from harness import faults
+
+        self.dt = 1.0 / self.plant_rate_hz
+        self.plant = JSBSimPlant(self.dt)
+        self.trim = self.plant.trim(self.vt_fps, self.alt_ft)
+        wind = Wind(steady_ned_fps=(self.wind_north_fps, self.wind_east_fps,
+                                    self.wind_down_fps), turbulence_severity=self.turbulence)
+        self.state = self.plant.reset(self.trim, wind, self.seed)
+        self._sensors = Sensors(self.sensors, self.seed)
+        self._fault = faults.load(self.fault) if self.fault else None
+        self.lim = SurfaceLimits()
+        self.i = 0
+        n = len(INPUTS)
+        self._v[:n] = self.trim.u
+        self._v[n + 38:n + 49] = self.trim.x
+        self._v[n + 49:n + 53] = self.trim.u
+        self._publish()
+
+    def _publish(self):
+        n, s = len(INPUTS), self.state
+        meas = self._sensors.measure(s)  # once per communication point, as the bridge does
+        v = self._v
+        v[n:n + 11], v[n + 11:n + 22] = s.x, meas.x
+        v[n + 22:n + 26], v[n + 26:n + 30] = meas.surfaces, s.surfaces
+        v[n + 30:n + 34], v[n + 34:n + 38] = self.lim.lower, self.lim.upper
+
+    def do_step(self, current_time, step_size):
+        k = step_size / self.dt
+        if abs(k - round(k)) > 1e-9 * max(1.0, k) or round(k) < 1:
+            raise ValueError(f"a step of {{step_size}} s is not a whole number of plant steps "
+                             f"of {{self.dt}} s")
+        u = self._v[:len(INPUTS)].copy()
+        for _ in range(round(k)):
+            t = self.i * self.dt
+            if self._fault is not None:
+                self.lim = self._fault.limits(t, self.state.surfaces)
+                for kind, text in self._fault.transitions(t):
+                    self.log(f"t = {{t:.3f}} s: {{kind}}: {{text}}")
+            self.state = self.plant.step(u, self.lim)
+            self.i += 1
+        self._publish()
+        return True
+'''
+
+
+def plant_fmu(out: Path) -> Path:
+    """Write the JSBSim F-16 (sensors, faults, wind) as an FMU at ``out``."""
+    inputs, outputs = plant_variables()
+    src = _PLANT_SLAVE.format(inputs=inputs, outputs=outputs, parameters=PLANT_PARAMETERS)
+    return _build(src, "viper_f16", Path(out))
+
+
+def _build(src: str, module: str, out: Path) -> Path:
+    from pythonfmu import FmuBuilder
+
+    with tempfile.TemporaryDirectory(prefix="viper_fmu_") as tmp:
+        script = Path(tmp) / f"{module}.py"
+        script.write_text(src)
+        built = FmuBuilder.build_FMU(script, dest=Path(tmp) / "out")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_bytes(built.read_bytes())
+    return out
+
+
 def controller_variables(name: str) -> tuple[list[str], list[str]]:
     """The inputs and outputs of controller ``name``'s FMU, in value-reference order."""
     from aircraft.states import INPUT_NAMES, STATE_NAMES
@@ -112,8 +258,6 @@ def controller_variables(name: str) -> tuple[list[str], list[str]]:
 
 def controller_fmu(name: str, out: Path, options: dict[str, Any] | None = None) -> Path:
     """Write controller ``name`` (with ``options`` over the run's) as an FMU at ``out``."""
-    from pythonfmu import FmuBuilder
-
     e = registry.get("controller", name)
     if e.external:
         raise ValueError(f"controller {name!r} runs outside this process already; allowed: "
@@ -122,11 +266,4 @@ def controller_fmu(name: str, out: Path, options: dict[str, Any] | None = None) 
     cls = "Viper" + "".join(p.capitalize() for p in name.replace("-", "_").split("_"))
     src = _CONTROLLER_SLAVE.format(name=name, options=dict(options or {}), inputs=inputs,
                                    outputs=outputs, cls=cls)
-    out = Path(out)
-    with tempfile.TemporaryDirectory(prefix="viper_fmu_") as tmp:
-        script = Path(tmp) / f"viper_{cls.lower()}.py"
-        script.write_text(src)
-        built = FmuBuilder.build_FMU(script, dest=Path(tmp) / "out")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_bytes(built.read_bytes())
-    return out
+    return _build(src, f"viper_{cls.lower()}", Path(out))

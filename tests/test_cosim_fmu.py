@@ -113,6 +113,8 @@ def test_export_fmu_writes_one_the_fmu_controller_takes(tmp_path, capsys):
     check_config(_cfg(tmp_path, "x", out))  # its variables fit the convention and the pull-up
     assert main(["export-fmu", "remote", "--out", str(tmp_path / "r.fmu")]) == 2
     assert "runs outside this process already" in capsys.readouterr().err
+    assert main(["export-fmu", "plant", "--option", "a=1", "--out", str(tmp_path / "p.fmu")]) == 2
+    assert "takes no --option" in capsys.readouterr().err
 
 
 def test_a_python_fmu_flies_its_law_exactly_and_within_a_deadline(tmp_path):
@@ -228,3 +230,67 @@ def test_a_c_fmu_flies_its_law_exactly(tmp_path):
                                   log.metadata["run"]["trim_u"][U.THROTTLE])
     alpha_deg = np.degrees(log.plant["x"][:, S.ALPHA])
     assert alpha_deg[-1] > alpha_deg[0] + 5
+
+
+# ----------------------------------------------------------------------- the plant as an FMU
+def test_the_plant_fmu_flown_from_fmpy_with_the_lqr_gives_the_bridges_truth(tmp_path):
+    """fmpy is the master here: it steps the exported F-16 (full sensors, seed 3, a steady
+    wind, the elevator stall fault) at the control period and closes the loop with the LQR,
+    designed from the trim the FMU reports; the truth, measurements and commands are the
+    bridge's own run of the same, to the bit."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    from aircraft.plant import SurfaceLimits, Trim, Wind
+    from aircraft.sensors import preset
+    from aircraft.states import INPUT_NAMES, STATE_NAMES
+    from controllers.base import ControlInput, ControllerContext
+    from controllers.lqr import make
+    from controllers.reference import ReferenceSchedule
+    from harness import maneuvers, registry
+    from harness.fmu_export import plant_fmu
+
+    wind = (10.0, -5.0, 0.0)
+    cfg = _cfg(tmp_path, "bridge", controller="lqr", seed=3, fault="elevator-stall-heavy",
+               wind=Wind(steady_ned_fps=wind))
+    bridge = read_run(run(cfg).log_path)
+
+    path = plant_fmu(tmp_path / "F16.fmu")
+    md = read_model_description(path)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(path),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="f16")
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.setReal([vr["wind_north_fps"], vr["wind_east_fps"], vr["wind_down_fps"]], list(wind))
+    fmu.setInteger([vr["seed"]], [3])
+    fmu.setString([vr["fault"]], ["elevator-stall-heavy"])
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+
+    def read(prefix, names):
+        return np.array(fmu.getReal([vr[prefix + n] for n in names]))
+
+    trim = Trim(500.0, 15000.0, read("trim_x_", STATE_NAMES), read("trim_u_", INPUT_NAMES))
+    np.testing.assert_array_equal(trim.x, bridge.metadata["run"]["trim_x"])
+    man = maneuvers.load("pullup")
+    schedule = ReferenceSchedule(man, trim.x)
+    lqr = make(ControllerContext(registry.plant_info("jsbsim"), trim, 0.02, schedule, man,
+                                 preset("full")))
+    u, xs, us = trim.u.copy(), [], []
+    for k in range(100):
+        t = 0.02 * k
+        lim = SurfaceLimits(read("lim_lo_", INPUT_NAMES), read("lim_hi_", INPUT_NAMES))
+        inp = ControlInput(t, read("y_", STATE_NAMES), read("surface_", INPUT_NAMES),
+                           schedule.at(t), u.copy(), lim)
+        u, _ = lqr.step(inp)
+        u = np.array(u, float)
+        fmu.setReal([vr["u_" + n] for n in INPUT_NAMES], list(u))
+        fmu.doStep(t, 0.02)
+        xs.append(read("x_", STATE_NAMES))
+        us.append(u)
+    fmu.terminate()
+    fmu.freeInstance()
+    np.testing.assert_array_equal(np.array(us), bridge.control["u_cmd"])
+    np.testing.assert_array_equal(np.array(xs), bridge.plant["x"][2::2])  # at 0.02, 0.04, ...
+    assert np.degrees(bridge.plant["limits_lower"][-1, U.ELEVATOR]) > -20  # the stall was on
