@@ -133,7 +133,7 @@ def plant_variables() -> tuple[list[str], list[str]]:
     return [f"u_{u}" for u in INPUT_NAMES], outputs
 
 
-_PLANT_SLAVE = '''"""The JSBSim F-16, its sensors, faults and wind: an FMI 2.0 slave (export-fmu)."""
+_PLANT_SLAVE = '''"""The JSBSim F-16, its sensors, faults and wind: an FMI 2.0 slave."""
 
 import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
