@@ -287,7 +287,6 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
     schedule = ReferenceSchedule(man, trim.x)
     ctx = ControllerContext(plant.info, trim, cfg.control_period_s, schedule, man, sensors.preset,
                             dict(cfg.controller_options))
-    controller = registry.build("controller", cfg.controller, ctx)
     estimator = registry.build("estimator", est, replace(ctx, options=dict(cfg.estimator_options)))
 
     x_offset = initial_offset(cfg.initial_offset)
@@ -305,6 +304,9 @@ def run(cfg: RunConfig, extra_sinks: Sequence[Sink] = (), progress: bool = False
             ("moment disturbance", cfg.moment_disturbance_lbsft)) if any(v)]
         raise ValueError(f"the plant cannot start with {', '.join(given) or 'this trim'}: "
                          f"{e}") from None
+    # built last: a controller outside the process holds a connection from here on, which
+    # the loop's ``finally`` closes
+    controller = registry.build("controller", cfg.controller, ctx)
 
     from harness.log import RunLog, versions
     from harness.outputs import make_parents

@@ -327,7 +327,7 @@ def _rerun_sinks(a: argparse.Namespace, cfg) -> list:
 
 
 def _add_serve(sub: argparse._SubParsersAction) -> None:
-    from harness.registry import names
+    from harness.registry import get, names
 
     p = sub.add_parser("serve-controller", help="run a registered controller as the peer of "
                        "`viper run --controller remote` (the lockstep socket)",
@@ -336,7 +336,7 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
                        "HELLO carries (docs/wire-protocol.md); one run at a time.",
                        epilog=EXIT_CODES)
     p.add_argument("controller", help="one of: " + ", ".join(
-        n for n in names("controller") if n not in ("remote", "fmu")))
+        n for n in names("controller") if not get("controller", n).external))
     p.add_argument("--listen", required=True, metavar="ADDRESS",
                    help="unix:/path/to.sock or tcp:HOST:PORT")
     p.add_argument("--option", type=_key_value, action="append", metavar="KEY=VALUE",

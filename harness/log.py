@@ -160,9 +160,16 @@ EVENTS_SCHEMA: dict[str, Any] = {
             "type": "string",
             "description": "run_start, fault_start, fault_end, fault_detected, "
                            "limits_reconfigured, limits_restored, solver_fallback, "
-                           "run_aborted, run_end, ...",
+                           "controller_connected, deadline_miss, run_aborted, run_end, ...",
         },
         "text": {"type": "string", "description": "human-readable detail"},
+        "step": {"type": "integer", "description": "deadline_miss: the control step whose "
+                 "answer was late"},
+        "t_step_s": _num("deadline_miss: that step's simulated time, s"),
+        "held_steps": {"type": "integer", "description": "deadline_miss: control steps that "
+                       "held the last command while the answer was owed"},
+        "lateness_s": _num("deadline_miss: wall clock from the step's deadline to its answer, "
+                           "s (null: never answered)"),
     },
     "required": ["t_s", "kind", "text"],
 }

@@ -10,6 +10,9 @@ read has a timeout: a harness silent for ``idle_timeout_s`` is dropped, never wa
 
 from __future__ import annotations
 
+import contextlib
+import os
+import socket
 import sys
 import time
 from collections.abc import Callable
@@ -88,9 +91,6 @@ def serve(address: str, name: str, options: dict[str, Any], once: bool = False,
     finally:
         listener.close()
         family, addr = wire.parse_address(address)
-        if family == wire.socket.AF_UNIX:
-            import contextlib
-            import os
-
+        if family == socket.AF_UNIX:
             with contextlib.suppress(OSError):
                 os.unlink(addr)
