@@ -338,14 +338,16 @@ class FmuTransport:
         t0 = time.perf_counter()
         self._fill(inp)
         self._check("fmi2SetReal", self._set(comp, self._in_vr, len(self._in_vr), self._in_val))
-        t_end = inp.t_s + self.period_s
-        # a step skipped while the FMU was late: its clock catches up in one variable step,
-        # or in steps of the period if it cannot take those
-        while not self.variable_step and self._t_next < inp.t_s - 1e-9:
-            self._check("fmi2DoStep", self._do(comp, self._t_next, self.period_s, 1))
-            self._t_next += self.period_s
-        self._check("fmi2DoStep", self._do(comp, self._t_next, t_end - self._t_next, 1))
-        self._t_next = t_end
+        t, h = inp.t_s, self.period_s
+        if self._t_next < t - 1e-9:
+            # steps skipped while the FMU was late: its clock catches up, in one variable step
+            # or, if it cannot take those, in steps of the period
+            while not self.variable_step and self._t_next < t - 1e-9:
+                self._check("fmi2DoStep", self._do(comp, self._t_next, h, 1))
+                self._t_next += h
+            t, h = self._t_next, t + h - self._t_next
+        self._check("fmi2DoStep", self._do(comp, t, h, 1))
+        self._t_next = inp.t_s + self.period_s
         self._check("fmi2GetReal", self._get(comp, self._out_vr, len(self._out_vr),
                                               self._out_val))
         out = self._out_np

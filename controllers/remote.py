@@ -11,7 +11,6 @@ per control step, answered by one COMMAND (:mod:`controllers.wire`, ``docs/wire-
 
 from __future__ import annotations
 
-import socket
 import time
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -65,8 +64,8 @@ class RemoteOptions:
 class SocketTransport:
     """STEP out, COMMAND back, over a connected socket (:class:`controllers.external.Transport`)."""
 
-    def __init__(self, sock: socket.socket, where: str, refs: tuple[str, ...]) -> None:
-        self.sock = sock
+    def __init__(self, reader: wire.FrameReader, where: str, refs: tuple[str, ...]) -> None:
+        self.reader, self.sock = reader, reader.sock
         self.where = where
         self._packer = wire.StepPacker(refs)
 
@@ -78,7 +77,7 @@ class SocketTransport:
 
     def receive(self, deadline: float) -> tuple[int, np.ndarray, Diagnostics]:
         try:
-            kind, seq, payload = wire.read_frame(self.sock, deadline, "COMMAND")
+            kind, seq, payload = self.reader.read(deadline, "COMMAND")
             if kind != wire.COMMAND:
                 raise wire.PeerError(f"malformed message: {wire.TYPE_NAMES[kind]} where a "
                                      "COMMAND was due")
@@ -102,16 +101,16 @@ class SocketTransport:
             self.sock.close()
 
 
-def handshake(sock: socket.socket, ctx: ControllerContext, refs: tuple[str, ...],
+def handshake(reader: wire.FrameReader, ctx: ControllerContext, refs: tuple[str, ...],
               o: RemoteOptions) -> dict[str, Any]:
     """HELLO out, WELCOME back: what the peer says about itself; ``ValueError`` if it refuses,
     speaks another version or is silent."""
+    sock = reader.sock
     wctx = ControllerContext(ctx.plant_info, ctx.trim, ctx.period_s, ctx.schedule,
                              ctx.maneuver, ctx.sensors, dict(o.peer_options))
     try:
         wire.send(sock, wire.hello(wctx, refs, o.controller or None))
-        kind, _, payload = wire.read_frame(sock, time.monotonic() + o.handshake_timeout_s,
-                                           "WELCOME")
+        kind, _, payload = reader.read(time.monotonic() + o.handshake_timeout_s, "WELCOME")
         if kind != wire.WELCOME:
             raise wire.PeerError(f"malformed message: {wire.TYPE_NAMES[kind]} where WELCOME "
                                  "was due")
@@ -137,9 +136,9 @@ def make(ctx: ControllerContext) -> ExternalController:
     """The registry's factory ("remote"): connect, handshake, and step in lockstep."""
     o = RemoteOptions.from_dict(ctx.options)
     refs = tuple(ctx.schedule.signals)
-    sock = wire.connect(o.address, o.connect_timeout_s)
-    about = handshake(sock, ctx, refs, o)
+    reader = wire.FrameReader(wire.connect(o.address, o.connect_timeout_s))
+    about = handshake(reader, ctx, refs, o)
     text = (f"{about.get('name', '?')} at {o.address} ({about.get('software', 'unknown')}), "
             f"options {about.get('options', {})}")
-    return ExternalController("remote", SocketTransport(sock, o.address, refs), o.timeout_s,
+    return ExternalController("remote", SocketTransport(reader, o.address, refs), o.timeout_s,
                               [("controller_connected", text)])

@@ -116,50 +116,63 @@ def frame(kind: int, seq: int, payload: bytes = b"", version: int = VERSION) -> 
     return HEADER.pack(MAGIC, version, kind, seq, len(payload)) + payload
 
 
-def _recv_exact(sock: socket.socket, buf: memoryview, deadline: float, what: str) -> None:
-    """Fill ``buf`` from ``sock`` before the wall-clock ``deadline`` (time.monotonic)."""
-    got = 0
-    while got < len(buf):
-        left = deadline - time.monotonic()
-        if left <= 0:
-            raise PeerTimeout(f"no {what} within the time allowed")
-        sock.settimeout(left)
-        try:
-            n = sock.recv_into(buf[got:])
-        except TimeoutError:
-            raise PeerTimeout(f"no {what} within the time allowed") from None
-        except OSError as e:
-            raise PeerError(f"the connection failed while reading {what}: {e.strerror or e}"
-                            ) from None
-        if n == 0:
-            raise PeerError(f"the peer closed the connection{' mid-message' if got else ''} "
-                            f"(while reading {what})")
-        got += n
+class FrameReader:
+    """Reads whole messages from one connection, each before a wall-clock deadline.
 
+    What arrived of a message when a deadline passed is kept for the next read, so a timeout
+    never leaves the stream mid-message (a late answer is then read whole, and discarded by
+    its seq). Bytes already received are always looked at, even with no time left."""
 
-def read_frame(sock: socket.socket, deadline: float, what: str = "message"
-               ) -> tuple[int, int, bytes]:
-    """One message before the wall-clock ``deadline``: (type, seq, payload). Refuses a bad
-    magic, another version, an unknown type or an oversized payload (:class:`PeerError`)."""
-    head = bytearray(HEADER.size)
-    _recv_exact(sock, memoryview(head), deadline, what)
-    magic, version, kind, seq, n = HEADER.unpack(head)
-    if magic != MAGIC:
-        raise PeerError(f"malformed message: header begins {bytes(head[:4])!r}, not {MAGIC!r}")
-    if version != VERSION:
-        raise PeerError(f"the peer speaks protocol version {version}; this side speaks "
-                        f"{VERSION}")
-    if kind not in TYPE_NAMES:
-        raise PeerError(f"malformed message: unknown type {kind}")
-    if n > MAX_PAYLOAD:
-        raise PeerError(f"malformed message: {TYPE_NAMES[kind]} payload of {n} bytes "
-                        f"(at most {MAX_PAYLOAD})")
-    payload = bytearray(n)
-    if n:
-        _recv_exact(sock, memoryview(payload), deadline, f"the rest of {TYPE_NAMES[kind]}")
-    if kind == ERROR:
-        raise PeerError(f"the peer reports an error: {payload.decode('utf-8', 'replace')}")
-    return kind, seq, bytes(payload)
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self._buf = bytearray()
+
+    def _take(self) -> tuple[int, int, bytes] | None:
+        """The first whole message in the buffer (consumed), or None; refuses a bad header."""
+        buf = self._buf
+        if len(buf) < HEADER.size:
+            return None
+        magic, version, kind, seq, n = HEADER.unpack_from(buf)
+        if magic != MAGIC:
+            raise PeerError(f"malformed message: header begins {bytes(buf[:4])!r}, not "
+                            f"{MAGIC!r}")
+        if version != VERSION:
+            raise PeerError(f"the peer speaks protocol version {version}; this side speaks "
+                            f"{VERSION}")
+        if kind not in TYPE_NAMES:
+            raise PeerError(f"malformed message: unknown type {kind}")
+        if n > MAX_PAYLOAD:
+            raise PeerError(f"malformed message: {TYPE_NAMES[kind]} payload of {n} bytes "
+                            f"(at most {MAX_PAYLOAD})")
+        if len(buf) < HEADER.size + n:
+            return None
+        payload = bytes(buf[HEADER.size:HEADER.size + n])
+        del buf[:HEADER.size + n]
+        if kind == ERROR:
+            raise PeerError(f"the peer reports an error: {payload.decode('utf-8', 'replace')}")
+        return kind, seq, payload
+
+    def read(self, deadline: float, what: str = "message") -> tuple[int, int, bytes]:
+        """(type, seq, payload) of the next message before the ``time.monotonic`` deadline;
+        :class:`PeerTimeout` if it is not whole by then, :class:`PeerError` if the
+        connection fails or the message is malformed (a bad magic, another version, an
+        unknown type, an oversized payload) or is an ERROR."""
+        while True:
+            got = self._take()
+            if got is not None:
+                return got
+            self.sock.settimeout(max(0.0, deadline - time.monotonic()))  # 0: one try
+            try:
+                chunk = self.sock.recv(65536)
+            except (TimeoutError, BlockingIOError):
+                raise PeerTimeout(f"no {what} within the time allowed") from None
+            except OSError as e:
+                raise PeerError(f"the connection failed while reading {what}: "
+                                f"{e.strerror or e}") from None
+            if not chunk:
+                mid = " mid-message" if self._buf else ""
+                raise PeerError(f"the peer closed the connection{mid} (while reading {what})")
+            self._buf += chunk
 
 
 def send(sock: socket.socket, data: bytes, timeout_s: float = 5.0) -> None:

@@ -36,6 +36,7 @@ CONTROLLER = {name!r}
 OPTIONS = {options!r}
 INPUTS = {inputs!r}
 OUTPUTS = {outputs!r}
+STATES, COMMANDS = {states!r}, {commands!r}
 
 
 class {cls}(Fmi2Slave):
@@ -88,17 +89,23 @@ class {cls}(Fmi2Slave):
         ctx = context_from_json(json.loads(self.viper_context))
         ctx = replace(ctx, options={{**OPTIONS, **ctx.options}})
         self._controller = registry.build("controller", CONTROLLER, ctx)
-        # the references this run has, where the FMU has an input for them
+        # where each signal is among the inputs, by name; the references this run has, where
+        # the FMU has an input for them
+        def at(prefix, names):
+            return np.array([INPUTS.index(prefix + n) for n in names])
+
+        self._ix = [at(p, STATES if p == "x_" else COMMANDS)
+                    for p in ("x_", "surface_", "u_prev_", "lim_lo_", "lim_hi_")]
         self._refs = [(s, INPUTS.index("ref_" + s)) for s in ctx.schedule.signals
                       if "ref_" + s in INPUTS]
         self._limits, self._input = SurfaceLimits, ControlInput
 
     def do_step(self, current_time, step_size):
-        v = self._in.copy()  # x (11), surfaces, u_prev, lim_lo, lim_hi (4 each), refs
-        lim = self._limits(v[23:27], v[27:31])
+        v = self._in
+        x, surfaces, u_prev, lo, hi = (v[i] for i in self._ix)  # copies
         ref = {{s: float(v[i]) for s, i in self._refs}}
-        u, _ = self._controller.step(self._input(current_time, v[:11], v[11:15], ref,
-                                                 v[15:19], lim))
+        u, _ = self._controller.step(self._input(current_time, x, surfaces, ref, u_prev,
+                                                 self._limits(lo, hi)))
         self._out[:] = u
         return True
 '''
@@ -262,6 +269,9 @@ def controller_fmu(name: str, out: Path, options: dict[str, Any] | None = None) 
                          "one that runs in it")
     inputs, outputs = controller_variables(name)
     cls = "Viper" + "".join(p.capitalize() for p in name.replace("-", "_").split("_"))
+    from aircraft.states import INPUT_NAMES, STATE_NAMES
+
     src = _CONTROLLER_SLAVE.format(name=name, options=dict(options or {}), inputs=inputs,
-                                   outputs=outputs, cls=cls)
+                                   outputs=outputs, cls=cls, states=STATE_NAMES,
+                                   commands=INPUT_NAMES)
     return _build(src, f"viper_{cls.lower()}", Path(out))

@@ -29,8 +29,9 @@ def serve_connection(sock: Any, name: str, factory: Callable[[ControllerContext]
                      options: dict[str, Any], idle_timeout_s: float = 60.0) -> str:
     """One run with one harness; returns how it ended (a phrase). Protocol errors are sent to
     the harness as ERROR and returned, never raised."""
+    reader = wire.FrameReader(sock)
     try:
-        kind, _, payload = wire.read_frame(sock, time.monotonic() + idle_timeout_s, "HELLO")
+        kind, _, payload = reader.read(time.monotonic() + idle_timeout_s, "HELLO")
         if kind != wire.HELLO:
             raise wire.PeerError(f"malformed message: {wire.TYPE_NAMES[kind]} before HELLO")
         doc = wire.parse_hello(payload)
@@ -53,8 +54,7 @@ def serve_connection(sock: Any, name: str, factory: Callable[[ControllerContext]
     n = 0
     try:
         while True:
-            kind, seq, payload = wire.read_frame(sock, time.monotonic() + idle_timeout_s,
-                                                 "STEP or BYE")
+            kind, seq, payload = reader.read(time.monotonic() + idle_timeout_s, "STEP or BYE")
             if kind == wire.BYE:
                 return f"completed {n} steps"
             if kind != wire.STEP:

@@ -37,6 +37,28 @@ def make(action: str, at_s: float):
     return lambda ctx: _Scripted(ctx.trim.u, at_s, action)
 
 
+#: What every recording controller was handed, in order (tests clear it).
+RECORDED: list[ControlInput] = []
+
+
+class _Recording:
+    """Holds the trim and keeps every input it is given (in :data:`RECORDED`), so a test can
+    compare what reached it through an FMU with what the bridge handed it directly."""
+
+    name = "recording"
+
+    def __init__(self, u_trim: np.ndarray) -> None:
+        self.u = np.array(u_trim)
+
+    def step(self, inp: ControlInput) -> tuple[np.ndarray, Diagnostics]:
+        RECORDED.append(inp)
+        return self.u, Diagnostics()
+
+
+def make_recording(ctx) -> _Recording:
+    return _Recording(ctx.trim.u)
+
+
 class _ReportingEstimator:
     """Passes the measurement through and reports on every step, as a filter would: a
     counter in ``extra`` and, at ``at_s``, an event."""

@@ -276,6 +276,29 @@ def test_serve_controller_refuses_an_unknown_controller(capsys):
     assert "unknown controller 'nope'" in capsys.readouterr().err
 
 
+def test_a_message_cut_by_a_deadline_is_read_whole_next_time():
+    """A deadline that passes mid-message keeps what came: the next read resumes there, so
+    the stream never desynchronises (a late answer is then read whole and judged by seq)."""
+    a, b = socket.socketpair()
+    with a, b:
+        reader = wire.FrameReader(a)
+        msg = wire.command(7, np.arange(4.0))
+        b.sendall(msg[:10])  # part of the header
+        with pytest.raises(wire.PeerTimeout):
+            reader.read(time.monotonic() + 0.05, "COMMAND")
+        b.sendall(msg[10:20])  # the header and a little
+        with pytest.raises(wire.PeerTimeout):
+            reader.read(time.monotonic(), "COMMAND")  # no time left: still looked at
+        b.sendall(msg[20:] + wire.command(8, np.ones(4)))  # the rest, and the next at once
+        kind, seq, payload = reader.read(time.monotonic(), "COMMAND")
+        assert (kind, seq) == (wire.COMMAND, 7)
+        np.testing.assert_array_equal(wire.unpack_command(payload)[0], np.arange(4.0))
+        assert reader.read(time.monotonic(), "COMMAND")[1] == 8
+        b.sendall(b"VIPX" + bytes(12))
+        with pytest.raises(wire.PeerError, match="malformed message: header begins b'VIPX'"):
+            reader.read(time.monotonic() + 1, "COMMAND")
+
+
 def test_addresses():
     assert wire.parse_address("unix:/tmp/a.sock") == (socket.AF_UNIX, "/tmp/a.sock")
     assert wire.parse_address("tcp:127.0.0.1:5555") == (socket.AF_INET, ("127.0.0.1", 5555))

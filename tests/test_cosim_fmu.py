@@ -17,6 +17,7 @@ from harness.bridge import RunConfig, check_config, run
 from harness.cli import main
 from harness.fmu_export import controller_fmu
 from harness.log import read_run
+from tests import stub_controllers
 
 pytest.importorskip("fmpy")
 pytest.importorskip("pythonfmu")
@@ -104,6 +105,32 @@ def test_the_lqr_as_an_fmu_flies_the_in_process_lqr_to_the_bit(tmp_path, lqr_fmu
     np.testing.assert_array_equal(there.plant["x"], here.plant["x"])  # the same truth
     (ev,) = [e for e in there.events if e["kind"] == "controller_connected"]
     assert "LQR.fmu: 31 inputs" in ev["text"] and "viper_context set" in ev["text"]
+
+
+def test_an_exported_controller_is_handed_what_the_bridge_hands_it(tmp_path, monkeypatch):
+    """Every input of a viper controller's FMU (the estimate, surfaces, reference, last
+    command, the limits in force under a moving stall) reaches the controller inside as the
+    bridge hands it to the controller in process, to the bit."""
+    from harness import registry
+
+    entry = registry.Entry("controller", "recording", "test", "tests.stub_controllers:"
+                           "make_recording", tracks={registry.ANY: ("alpha",)})
+    monkeypatch.setitem(registry.ENTRIES, ("controller", "recording"), entry)
+    fmu = controller_fmu("recording", tmp_path / "REC.fmu")
+    seen = {}
+    for name, kw in (("here", {"controller": "recording"}), ("fmu", {})):
+        stub_controllers.RECORDED.clear()
+        run(_cfg(tmp_path, name, None if kw else fmu, fault="elevator-stall-heavy", **kw))
+        seen[name] = list(stub_controllers.RECORDED)
+    assert len(seen["here"]) == len(seen["fmu"]) == 100
+    for a, b in zip(seen["here"], seen["fmu"], strict=True):
+        # the FMU has a ref_ input for each signal the controller tracks (alpha) only
+        assert a.t_s == b.t_s and list(b.ref) == ["alpha"] and b.ref["alpha"] == a.ref["alpha"]
+        for field in ("x_hat", "surfaces", "u_prev"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+        np.testing.assert_array_equal(a.limits.lower, b.limits.lower)
+        np.testing.assert_array_equal(a.limits.upper, b.limits.upper)
+    assert np.degrees(seen["fmu"][-1].limits.lower[U.ELEVATOR]) > -20  # the stall moved it
 
 
 def test_export_fmu_writes_one_the_fmu_controller_takes(tmp_path, capsys):
