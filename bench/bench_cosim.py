@@ -17,6 +17,11 @@ included. Per repeat: each path's median and 99th percentile, and their ratios t
 in-process LQR's of the same repeat; then the median and worst of those ratios over the
 repeats. Goal: within 2x. The runs' commands are checked equal to the in-process LQR's.
 
+Beside them, the operating system's own share: a bare round trip of a STEP-sized message
+between two processes over a socket pair, the far one busy for the LQR's own step time
+(its median in the remote runs) and this one for the bridge's work between control steps,
+as the remote path is; under load the wake-ups cost what the Python code does not.
+
 Then a deadline of one control period (20 ms) against a peer that sleeps 3 periods every 50
 steps: every step that held the command should cost the deadline, no more (the excess over it
 is reported, median and worst), and the plant never waits longer.
@@ -54,6 +59,9 @@ from harness.log import read_run, versions  # noqa: E402
 PERIOD_S = 0.02
 PATHS = ("lqr", "remote-unix", "remote-tcp", "fmu", "fmu-thread")
 SLEEP_EVERY, SLEEP_PERIODS = 50, 3
+#: s, about the bridge's own work between two control steps (two plant steps, the sensors,
+#: the log), for the OS floor's pattern
+NEAR_BUSY_S = 0.5e-3
 
 
 class SleepyLqr:
@@ -112,6 +120,39 @@ def _stats(log) -> dict:
     own = np.asarray(log.control["solve_time_s"]) * 1e6
     return {"median_us": float(np.median(t)), "p99_us": float(np.percentile(t, 99)),
             "max_us": float(t.max()), "own_median_us": float(np.median(own))}
+
+
+def _spin(s: float) -> None:
+    end = time.perf_counter() + s
+    while time.perf_counter() < end:
+        pass
+
+
+def os_floor(busy_far_s: float, busy_near_s: float, n: int = 500) -> dict:
+    """Round trips of 256 bytes to a forked process that is busy ``busy_far_s`` per message
+    while this one is busy ``busy_near_s`` between them; the time beyond ``busy_far_s``."""
+    import socket
+
+    a, b = socket.socketpair()
+    pid = os.fork()
+    if pid == 0:  # the far end: busy, then echo
+        a.close()
+        while data := b.recv(4096):
+            _spin(busy_far_s)
+            b.sendall(data)
+        os._exit(0)
+    b.close()
+    over = []
+    for _ in range(n):
+        _spin(busy_near_s)
+        t0 = time.perf_counter()
+        a.sendall(bytes(256))
+        a.recv(4096)
+        over.append(time.perf_counter() - t0 - busy_far_s)
+    a.close()
+    os.waitpid(pid, 0)
+    return {"median_us": statistics.median(over) * 1e6,
+            "p99_us": float(np.percentile(over, 99)) * 1e6}
 
 
 def deadline_check(tmp: Path, duration: float) -> dict:
@@ -176,7 +217,9 @@ def main() -> int:
             logs = {p: _fly(p, tmp / f"{p}-{i}.mcap", args.duration, opts) for p in PATHS}
             ref = logs["lqr"].control["u_cmd"]
             row = {p: _stats(lg) for p, lg in logs.items()}
+            row["os-floor"] = os_floor(row["remote-unix"]["own_median_us"] * 1e-6, NEAR_BUSY_S)
             for p, lg in logs.items():
+                row[p]["overhead_median_us"] = row[p]["median_us"] - row[p]["own_median_us"]
                 row[p]["same_commands"] = bool(np.array_equal(lg.control["u_cmd"], ref))
                 row[p]["ratio_median"] = row[p]["median_us"] / row["lqr"]["median_us"]
                 row[p]["ratio_p99"] = row[p]["p99_us"] / row["lqr"]["p99_us"]
@@ -184,7 +227,9 @@ def main() -> int:
             print(f"  repeat {i + 1}/{args.repeats} (us per step, median / p99, ratio to lqr): "
                   + "   ".join(f"{p} {r['median_us']:.0f} / {r['p99_us']:.0f} "
                              f"({r['ratio_median']:.2f}x / {r['ratio_p99']:.2f}x)"
-                             for p, r in row.items()), flush=True)
+                             for p, r in row.items() if p in PATHS)
+                  + f"   the OS's round trip alone {row['os-floor']['median_us']:.0f} / "
+                  f"{row['os-floor']['p99_us']:.0f}", flush=True)
         dl = deadline_check(tmp, args.duration)
     finally:
         for s in servers:
@@ -197,12 +242,14 @@ def main() -> int:
           f"{_ms(dl['held_step_excess_ms_worst'], 3)}); late answers "
           f"{_ms(dl['lateness_ms_median'], 1)} late in the median")
 
-    summary: dict = {"goal_ratio": 2.0, "deadline": dl}
+    summary: dict = {"goal_ratio": 2.0, "deadline": dl, "os_floor": {
+        k: statistics.median(r["os-floor"][k] for r in rows) for k in ("median_us", "p99_us")}}
     for p in PATHS:
         summary[p] = {
             "median_us": statistics.median(r[p]["median_us"] for r in rows),
             "p99_us": statistics.median(r[p]["p99_us"] for r in rows),
             "own_median_us": statistics.median(r[p]["own_median_us"] for r in rows),
+            "overhead_median_us": statistics.median(r[p]["overhead_median_us"] for r in rows),
             "ratio_median": statistics.median(r[p]["ratio_median"] for r in rows),
             "ratio_median_worst": max(r[p]["ratio_median"] for r in rows),
             "ratio_p99": statistics.median(r[p]["ratio_p99"] for r in rows),
@@ -213,8 +260,11 @@ def main() -> int:
         print(f"{p:12} median {s['median_us']:7.0f} us (x{s['ratio_median']:.2f}, worst "
               f"x{s['ratio_median_worst']:.2f})   p99 {s['p99_us']:7.0f} us "
               f"(x{s['ratio_p99']:.2f}, worst x{s['ratio_p99_worst']:.2f})   the controller's "
-              f"own step {s['own_median_us']:.0f} us   commands equal to lqr's: "
-              f"{s['same_commands']}")
+              f"own step {s['own_median_us']:.0f} us (overhead {s['overhead_median_us']:.0f} us)"
+              f"   commands equal to lqr's: {s['same_commands']}")
+    fl = summary["os_floor"]
+    print(f"the OS's round trip alone, the same pattern: median {fl['median_us']:.0f} us, p99 "
+          f"{fl['p99_us']:.0f} us")
 
     result = {"bench": "bench_cosim", "command": command,
               "when_utc": datetime.now(UTC).isoformat(timespec="seconds"),
@@ -232,12 +282,16 @@ def main() -> int:
              f"{result['machine']['loadavg_after'][0]:.2f} on {os.cpu_count()} CPUs. The "
              "bridge's wall clock around the controller call, per control step.", "",
              "| path | median (us) | ratio to lqr (median, worst) | p99 (us) | ratio to lqr "
-             "(median, worst) | controller's own step (us) | commands = lqr's |",
-             "|---|---|---|---|---|---|---|",
+             "(median, worst) | controller's own step (us) | overhead (us) | commands = "
+             "lqr's |", "|---|---|---|---|---|---|---|---|",
              *(f"| {p} | {s['median_us']:.0f} | {s['ratio_median']:.2f}, "
                f"{s['ratio_median_worst']:.2f} | {s['p99_us']:.0f} | {s['ratio_p99']:.2f}, "
-               f"{s['ratio_p99_worst']:.2f} | {s['own_median_us']:.0f} | {s['same_commands']} |"
+               f"{s['ratio_p99_worst']:.2f} | {s['own_median_us']:.0f} | "
+               f"{s['overhead_median_us']:.0f} | {s['same_commands']} |"
                for p, s in ((p, summary[p]) for p in PATHS)), "",
+             f"The OS's round trip alone (the same pattern, a socket pair): median "
+             f"{summary['os_floor']['median_us']:.0f} us, p99 "
+             f"{summary['os_floor']['p99_us']:.0f} us.", "",
              f"Deadline {dl['deadline_ms']:g} ms, a peer asleep {dl['sleep_ms']:g} ms every "
              f"{SLEEP_EVERY} steps: {dl['held_steps']} of {dl['control_steps']} steps held; a "
              f"held step cost {_ms(dl['held_step_cost_ms_median'])} (median; excess over the "

@@ -76,8 +76,9 @@ def step_fields(refs: tuple[str, ...]) -> list[tuple[str, int, str]]:
 
 
 def step_length(n_ref: int) -> int:
-    """Bytes of STEP's fixed part."""
-    return 8 * sum(n for _, n, _ in step_fields(("",) * n_ref))
+    """Bytes of STEP's fixed part (:func:`step_fields`: t_s, x_hat, surfaces, ref, u_prev,
+    lim_lo, lim_hi)."""
+    return 8 * (1 + N_X + 4 * N_U + n_ref)
 
 
 def field_table() -> str:

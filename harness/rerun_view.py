@@ -74,7 +74,7 @@ INPUT_SCALE = np.array([1.0 if n == "throttle" else 1.0 / DEG for n in INPUT_NAM
 _EVENT_LEVEL = {
     "run_aborted": "ERROR", "fault_start": "WARN", "fault_end": "WARN",
     "fault_detected": "WARN", "limits_reconfigured": "WARN", "limits_restored": "INFO",
-    "solver_fallback": "WARN",
+    "solver_fallback": "WARN", "deadline_miss": "WARN",
 }
 
 # Series colours: the truth bright and wide (a thin estimate drawn over it leaves it visible),
