@@ -84,6 +84,8 @@ def serve(address: str, name: str, options: dict[str, Any], once: bool = False,
     try:
         while True:
             conn, _ = listener.accept()
+            if conn.family == socket.AF_INET:  # a COMMAND is one small write: send it now
+                conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             with conn:
                 log(f"viper serve-controller: run {serve_connection(conn, name, factory, options)}")
             if once:
