@@ -7,7 +7,7 @@ report, the reference and the command it gave last. That keeps the co-sim honest
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -42,7 +42,12 @@ class Diagnostics:
     iterations: int = 0
     status: str = "ok"  # "ok", or what went wrong: "fallback", "infeasible", "max_iter", ...
     cost: float = float("nan")
-    events: list[tuple[str, str]] = field(default_factory=list)  # (kind, text) for the log
+    #: for the log's /events: (kind, text), or (kind, text, fields) with ``fields`` a dict of
+    #: values logged beside the text, each named in the log's events schema
+    #: (:data:`harness.log.EVENTS_SCHEMA`: a ``deadline_miss``'s step, t_step_s, held_steps,
+    #: lateness_s)
+    events: list[tuple[str, str] | tuple[str, str, dict[str, Any]]] = field(
+        default_factory=list)
     extra: dict[str, float] = field(default_factory=dict)
     #: its own wall-clock account of the step, s, by part ("solve": the whole step; the
     #: NMPC's "linearise", "qp"): logged with the bridge's own timings, never in ``extra``

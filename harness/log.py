@@ -153,9 +153,14 @@ CONTROL_SCHEMA: dict[str, Any] = {
     ],
 }
 
+#: An event's fields beside t_s, kind and text are a component's (``Diagnostics.events``'
+#: third element, :mod:`core.interfaces`), each named here; ``lateness_s`` is wall clock
+#: (:data:`harness.topics.WALL_CLOCK_FIELDS`).
 EVENTS_SCHEMA: dict[str, Any] = {
     "title": "viper.Event",
-    "description": "Something that happened during the run.",
+    "description": "Something that happened during the run; an event may carry fields "
+                   "beside its text (a deadline_miss's step, t_step_s, held_steps, "
+                   "lateness_s).",
     "type": "object",
     "properties": {
         "t_s": _num("simulated time, s"),
@@ -163,9 +168,16 @@ EVENTS_SCHEMA: dict[str, Any] = {
             "type": "string",
             "description": "run_start, fault_start, fault_end, fault_detected, "
                            "limits_reconfigured, limits_restored, solver_fallback, "
-                           "run_aborted, run_end, ...",
+                           "controller_connected, deadline_miss, run_aborted, run_end, ...",
         },
         "text": {"type": "string", "description": "human-readable detail"},
+        "step": {"type": "integer", "description": "deadline_miss: the control step whose "
+                 "answer was late"},
+        "t_step_s": _num("deadline_miss: that step's simulated time, s"),
+        "held_steps": {"type": "integer", "description": "deadline_miss: control steps that "
+                       "held the last command while the answer was owed"},
+        "lateness_s": _num("deadline_miss: wall clock from the step's deadline to its answer, "
+                           "s (null: never answered); a wall-clock field"),
     },
     "required": ["t_s", "kind", "text"],
 }

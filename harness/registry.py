@@ -6,8 +6,11 @@ solvers of another) and what it fits. Everything that takes a name (the bridge, 
 line, ``viper list``) looks it up here, and :func:`check` asks the entries, before anything is
 built or trimmed, whether a run's maneuver, controller, plant, sensors and estimator fit;
 :func:`options` checks a controller's or estimator's options against its options class
-(``"module:Class"``, a :class:`core.options.Options`) and :func:`pair` the disturbance a
-controller reads against what its estimator estimates.
+(``"module:Class"``, a :class:`core.options.Options`), :func:`pair` the disturbance a
+controller reads against what its estimator estimates, and :func:`precheck` runs a
+controller's own check with its options (an FMU's variables against the maneuver). A peer
+outside the process, which knows the run by its context alone, asks :func:`fits` and
+:func:`pair_channels` the same (``harness.serve.design``).
 
 What fits is said in the plants' own terms: a plant describes itself
 (:class:`aircraft.plant.PlantInfo`: the airframe it flies, the states it models); a
@@ -66,6 +69,13 @@ class Entry:
     #: controller: the estimator it flies with unless the run names one (empty: the sensor
     #: preset's); sensor preset: the estimator a run gets unless it or its controller names one
     estimator: str = ""
+    #: controller: runs outside this process (an FMU, a remote peer); what it tracks is its
+    #: own business (checked by ``precheck`` or at its handshake), and it may have a deadline
+    external: bool = False
+    #: controller: ``"module:callable"`` called as ``f(options, maneuver, plant_info)`` with
+    #: its checked options before anything is built or trimmed; raises ``ValueError`` naming
+    #: what does not fit (an FMU's variables against the maneuver)
+    precheck: str = ""
     kwargs: Mapping[str, Any] = field(default_factory=dict, hash=False)
     #: controller, estimator: its options class, ``"module:Class"`` (a
     #: :class:`core.options.Options`; imported only when used)
@@ -120,6 +130,16 @@ ENTRIES: dict[tuple[str, str], Entry] = {(e.kind, e.name): e for e in (
           "chapter-3 fault detector (ch. 6.5)", "controllers.nmpc:make",
           tracks={_F16: ("alpha", "beta", "phi")}, lateral=True, options=_NMPC,
           defaults={"scenarios": 3, "limits": "detected"}, estimator="ukf"),
+    # outside the process: they read the estimate as any controller does, so they fly with
+    # the sensor preset's estimator (as the LQR does) unless the run names one
+    Entry("controller", "remote", "a controller in another process, any language, over the "
+          "lockstep socket (option address; docs/wire-protocol.md)",
+          "controllers.remote:make", tracks={ANY: ()}, lateral=True, external=True,
+          options="controllers.cosim_options:RemoteOptions"),
+    Entry("controller", "fmu", "an FMI 2.0 co-simulation FMU as the controller, through fmpy "
+          "(option path; its variables named by the convention of controllers/fmu.py)",
+          "controllers.fmu:make", tracks={ANY: ()}, lateral=True, external=True,
+          options="controllers.cosim_options:FmuOptions", precheck="controllers.fmu:precheck"),
     Entry("controller", "replay", "replays a command time series open loop on the F-16 "
           "(options t_s, u, start_s; viper bound flies its optimum with it)",
           "controllers.replay:make", tracks={_F16: ()}, lateral=True,
@@ -221,24 +241,29 @@ def default_estimator(sensors: str) -> str:
 
 
 # ------------------------------------------------------------------------------ what fits
-def _misfit(man: Maneuver, controller: Entry, plant: str, info: PlantInfo) -> str | None:
-    """Why ``controller`` on ``plant`` cannot fly ``man`` (a phrase), or None if it can."""
+def _misfit(man: Maneuver, controller: Entry, plant: str, info: PlantInfo,
+            where: str = "") -> str | None:
+    """Why ``controller`` on ``plant`` cannot fly ``man`` (a phrase), or None if it can;
+    ``where``: how the phrase names the plant (default: plant 'name')."""
+    airframe = "" if where else f" (airframe {info.airframe})"
+    where = where or f"plant {plant!r}"
     steered = man.steered
     unmodelled = [s for s in steered if s not in info.state_names]
     if unmodelled:
         why = " (it has no lateral axis)" if _LATERAL & set(unmodelled) else ""
-        return (f"plant {plant!r} does not model {', '.join(unmodelled)}{why}, which "
+        return (f"{where} does not model {', '.join(unmodelled)}{why}, which "
                 f"{man.name} steers")
+    if controller.external:  # its precheck or handshake says
+        return None
     tracks = controller.tracks.get(info.airframe, controller.tracks.get(ANY))
     if tracks is None:
-        return (f"controller {controller.name!r} has no design model for plant {plant!r} "
-                f"(airframe {info.airframe})")
+        return f"controller {controller.name!r} has no design model for {where}{airframe}"
     untracked = [s for s in steered if s not in tracks]
     if tracks and untracked:  # a controller that tracks nothing (hold) flies open loop
         why = (" (it has no lateral control)" if _LATERAL & set(untracked)
                and not controller.lateral else "")
-        return (f"controller {controller.name!r} cannot track {', '.join(untracked)} on plant "
-                f"{plant!r}{why}, which {man.name} steers")
+        return (f"controller {controller.name!r} cannot track {', '.join(untracked)} on "
+                f"{where}{why}, which {man.name} steers")
     return None
 
 
@@ -247,7 +272,7 @@ def flown_by(man: Maneuver) -> list[tuple[str, str]]:
     out = []
     for c in names("controller"):
         e = get("controller", c)
-        if not any(e.tracks.values()):
+        if not any(e.tracks.values()) or e.external:
             continue
         out += [(c, p) for p in names("plant") if _misfit(man, e, p, plant_info(p)) is None]
     return out
@@ -286,9 +311,10 @@ def check(man: Maneuver, controller: str, plant: str, sensors: str,
 
     Checked: every name is registered; the plant models every signal the maneuver steers; the
     controller has a design model for the plant's airframe and tracks every steered signal
-    there (unless it tracks nothing at all: ``hold``); the estimator exists, works with the
-    sensor preset, models the plant's airframe, and is one the controller works with (one
-    that reads no estimate, ``hold``, ``replay``, takes only the passthrough). Whether the
+    there (unless it tracks nothing at all: ``hold``; a controller outside the process says
+    what it tracks itself, :func:`precheck`); the estimator exists, works with the sensor
+    preset, models the plant's airframe, and is one the controller works with (one that
+    reads no estimate, ``hold``, ``replay``, takes only the passthrough). Whether the
     estimator estimates the disturbance the controller reads is :func:`pair`'s to check.
     """
     c = get("controller", controller)
@@ -323,17 +349,44 @@ def pair(controller: str, copts: Options, estimator: str, eopts: Options,
     """The controller's options with the disturbance channels it reads resolved to what the
     estimator estimates with these sensors (where it asked for every one); refused in one line
     when it asks for one the estimator does not estimate."""
-    estimated = eopts.disturbance_estimated(sensors)
+    return pair_channels(controller, copts, eopts.disturbance_estimated(sensors),
+                         f"estimator {estimator!r} does not estimate with sensor preset "
+                         f"{sensors!r}")
+
+
+def pair_channels(controller: str, copts: Options, estimated: tuple[str, ...],
+                  who: str) -> Options:
+    """:func:`pair` given the ``estimated`` channels themselves (a peer outside the process
+    learns them from the run's handshake); ``who`` ends the refusal's "which ..." clause."""
     asked = copts.disturbance_asked()
     missing = [ch for ch in asked or () if ch not in estimated]
     if missing:
         raise ValueError(f"controller {controller!r} reads the disturbance channel(s) "
-                         f"{', '.join(missing)} (option disturbances), which estimator "
-                         f"{estimator!r} does not estimate with sensor preset {sensors!r} (it "
+                         f"{', '.join(missing)} (option disturbances), which {who} (it "
                          f"estimates: {', '.join(estimated) or 'none'}); allowed: disturbances "
                          f"within those, or an estimator that estimates them (ukf, "
                          "--estimator-option disturbances=[...])")
-    return copts.with_disturbance(estimated)
+    return copts.with_disturbance(tuple(estimated))
+
+
+def precheck(controller: str, copts: Options, man: Maneuver, info: PlantInfo) -> None:
+    """The controller's own check before anything is built (its entry's ``precheck``, given
+    its checked options): an FMU's variables against the naming convention and the maneuver.
+    ``ValueError`` naming what does not fit; nothing for a controller without one."""
+    e = get("controller", controller)
+    if e.precheck:
+        module, attr = e.precheck.split(":")
+        getattr(importlib.import_module(module), attr)(copts, man, info)
+
+
+def fits(man: Maneuver, controller: str, info: PlantInfo) -> None:
+    """:func:`check`'s fit of a controller to a maneuver on a plant known only by its
+    :class:`PlantInfo` (the context a peer outside the process is sent); ``ValueError``
+    naming what does not fit."""
+    why = _misfit(man, get("controller", controller), info.airframe, info,
+                  where=f"airframe {info.airframe}")
+    if why is not None:
+        raise ValueError(why)
 
 
 def describe() -> dict[str, dict[str, dict[str, Any]]]:
@@ -348,7 +401,8 @@ def describe() -> dict[str, dict[str, dict[str, Any]]]:
         elif kind == "controller":
             d.update(tracks=controller_tracks(name), lateral=e.lateral,
                      estimators=list(e.estimators) or "any", estimator=e.estimator or None,
-                     options=options_class(kind, name).describe(), defaults=dict(e.defaults))
+                     external=e.external, options=options_class(kind, name).describe(),
+                     defaults=dict(e.defaults))
         elif kind == "estimator":
             d.update(sensors=list(e.sensors), airframes=list(e.airframes) or "any",
                      options=options_class(kind, name).describe(),
