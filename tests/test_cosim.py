@@ -4,6 +4,7 @@ a C peer built by gcc), the real JSBSim plant, logs read back with the mcap read
 from __future__ import annotations
 
 import contextlib
+import json
 import shutil
 import signal
 import socket
@@ -105,6 +106,14 @@ def test_lqr_served_remotely_flies_the_in_process_lqr_to_the_bit(tmp_path):
     assert there.control["status"] == here.control["status"]
     ev = [e for e in there.events if e["kind"] == "controller_connected"]
     assert len(ev) == 1 and ev[0]["text"].startswith("lqr at unix:")
+    # the timings are wall clock, under the one key: the bridge's call, the round trip, the
+    # peer LQR's own solve (never in extra, which is the in-process LQR's exactly)
+    wall = there.control["wall_clock_s"]
+    assert {"controller", "controller.round_trip", "controller.solve"} <= set(wall)
+    assert np.all(wall["controller.solve"] < wall["controller.round_trip"])
+    assert np.all(wall["controller.round_trip"] <= wall["controller"])
+    assert set(there.control["extra"]) == set(here.control["extra"])
+    assert there.metadata["run"]["estimator_used"] == "passthrough"  # the preset's, as lqr's
 
 
 def test_a_peer_running_another_controller_than_asked_is_refused(tmp_path, capsys):
@@ -305,3 +314,116 @@ def test_addresses():
     for bad in ("tcp:host", "tcp:host:0", "unix:", "/tmp/a.sock"):
         with pytest.raises(ValueError, match="allowed"):
             wire.parse_address(bad)
+
+
+# ------------------------------------------------- the registry, options, the peer's design
+def test_remote_and_fmu_are_registered_with_typed_options_and_the_presets_estimator(capsys):
+    from harness.bridge import check_config
+
+    assert main(["list", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    for name, required in (("remote", "address"), ("fmu", "path")):
+        d = data["controllers"][name]
+        assert d["external"] is True and d["estimator"] is None and d["estimators"] == "any"
+        opts = {o["name"]: o for o in d["options"]}
+        assert {required, "timeout_s", "peer_options", "disturbances"} <= set(opts)
+        assert opts["timeout_s"]["range"] == "> 0 and <= 3600" and opts["timeout_s"]["unit"] == "s"
+        assert all(name not in cp for cp in data["maneuvers"]["pullup"]["flown_by"])
+    assert main(["list"]) == 0
+    assert ("any plant; tracks what the controller outside this process tracks; any estimator "
+            "(default: the sensor preset's)") in capsys.readouterr().out
+    # the estimator is the sensor preset's, and the disturbance handed on is what it estimates
+    for sensors, est, channels in (("full", "passthrough", ()), ("alpha-psi", "ukf", ("q", "r"))):
+        c = check_config(RunConfig(controller="remote", sensors=sensors,
+                                   controller_options={"address": "unix:/x"}))
+        assert (c.estimator, c.controller_options.disturbances) == (est, channels)
+    with pytest.raises(ValueError, match=r"reads the disturbance channel\(s\) alpha .*estimator "
+                                         "'ukf' does not estimate"):
+        check_config(RunConfig(controller="remote", sensors="alpha-psi", controller_options={
+            "address": "unix:/x", "disturbances": ["alpha"]}))
+
+
+def _context(plant: str = "jsbsim", **kw) -> dict:
+    """A run's context as HELLO sends it (the linear plant's trim: it is instant)."""
+    from aircraft.sensors import preset
+    from core.interfaces import ControllerContext
+    from core.reference import ReferenceSchedule
+    from harness import maneuvers, registry
+
+    man = maneuvers.load("pullup")
+    trim = registry.build("plant", "linear", dt_s=0.01).trim(man.vt_fps, man.alt_ft)
+    ctx = ControllerContext(registry.plant_info(plant), trim, 0.02,
+                            ReferenceSchedule(man, trim.x), man, preset("full"))
+    return wire.context_to_json(ctx, kw.get("options", {}), kw.get("disturbances", ()))
+
+
+def test_the_peer_designs_its_controller_through_the_registry():
+    """serve-controller's design: the fit, the typed options (the run's over its own), the
+    disturbance paired with what the run's estimator estimates, as in process."""
+    from controllers.hold import Hold
+    from core.options import NoOptions
+    from harness.serve import design
+
+    controller, ctx = design("hold", _context(), {})
+    assert isinstance(controller, Hold) and ctx.options == NoOptions()
+    np.testing.assert_array_equal(controller.u, ctx.trim.u)
+    with pytest.raises(ValueError, match="controller 'lqr' has no design model for airframe "
+                                         "f16-longitudinal"):
+        design("lqr", _context("linear"), {})
+    with pytest.raises(ValueError, match='unknown lqr option "schedule" \\(did you mean '
+                                         '"scheduled"'):
+        design("lqr", _context(options={"schedule": False}), {})
+    with pytest.raises(ValueError, match='lqr option "ref_filter_rad_s" = 100'):
+        design("lqr", _context(), {"ref_filter_rad_s": 100})  # this side's, checked too
+    with pytest.raises(ValueError, match=r"nmpc' reads the disturbance channel\(s\) alpha .*"
+                                         r"which the run's estimator does not estimate \(it "
+                                         r"estimates: q\)"):
+        design("nmpc", _context(options={"disturbances": ["alpha"]}, disturbances=("q",)), {})
+
+
+def test_serve_controller_refuses_an_unknown_option_before_listening(tmp_path, capsys):
+    sock = tmp_path / "never.sock"
+    assert main(["serve-controller", "lqr", "--listen", f"unix:{sock}", "--option",
+                 "schedule=false"]) == 2
+    err = capsys.readouterr().err
+    assert 'unknown lqr option "schedule"' in err and len(err.splitlines()) == 1
+    assert not sock.exists()
+
+
+def test_a_remote_controller_reads_the_estimate_and_disturbance_the_bridge_hands_it(
+        tmp_path, monkeypatch):
+    """With the alpha and psi sensors the run gets the preset's UKF: the peer is handed its
+    estimate and its q, r disturbance over the socket, to the bit what the same controller
+    is handed in process."""
+    import threading
+
+    from harness import registry
+    from harness.serve import serve
+    from tests import stub_controllers
+
+    entry = registry.Entry("controller", "recording", "test", "tests.stub_controllers:"
+                           "make_recording", tracks={registry.ANY: ("alpha",)})
+    monkeypatch.setitem(registry.ENTRIES, ("controller", "recording"), entry)
+    sock = tmp_path / "rec.sock"
+    seen = {}
+    for name in ("here", "there"):
+        stub_controllers.RECORDED.clear()
+        if name == "here":
+            run(_cfg(tmp_path, name, controller="recording", duration_s=1.0,
+                     sensors="alpha-psi"))
+        else:
+            peer = threading.Thread(target=serve, args=(f"unix:{sock}", "recording", {}),
+                                    kwargs={"once": True, "log": lambda s: None})
+            peer.start()
+            while not sock.exists():
+                time.sleep(0.01)
+            res = run(_remote(tmp_path, name, sock, duration_s=1.0, sensors="alpha-psi"))
+            peer.join(30)
+            assert res.status == "ok"
+        seen[name] = list(stub_controllers.RECORDED)
+    assert len(seen["here"]) == len(seen["there"]) == 50
+    for a, b in zip(seen["here"], seen["there"], strict=True):
+        assert a.disturbance.channels == b.disturbance.channels == ("q", "r")
+        np.testing.assert_array_equal(a.disturbance.values, b.disturbance.values)
+        np.testing.assert_array_equal(a.x_hat, b.x_hat)
+    assert np.any(seen["there"][-1].disturbance.values != 0)  # the UKF estimated something

@@ -57,6 +57,9 @@ class {cls}(Fmi2Slave):
             time.sleep(SLEEP_S)
         self.u_throttle, _, self.u_aileron, self.u_rudder = self.u0
         self.u_elevator = self.e0 + {ka!r} * (self.x_alpha - self.ref_alpha) + {kq!r} * self.x_q
+        for name, _, causality in VARIABLES:  # extra_<c> echoes the input dist_<c>
+            if name.startswith("extra_"):
+                setattr(self, name, getattr(self, "dist_" + name[len("extra_"):]))
         return True
 '''
 
@@ -105,6 +108,9 @@ def test_the_lqr_as_an_fmu_flies_the_in_process_lqr_to_the_bit(tmp_path, lqr_fmu
     np.testing.assert_array_equal(there.plant["x"], here.plant["x"])  # the same truth
     (ev,) = [e for e in there.events if e["kind"] == "controller_connected"]
     assert "LQR.fmu: 31 inputs" in ev["text"] and "viper_context set" in ev["text"]
+    wall = there.control["wall_clock_s"]  # its timings: wall clock, under the one key
+    assert np.all(wall["controller.do_step"] <= wall["controller.round_trip"])
+    assert np.all(wall["controller.round_trip"] <= wall["controller"])
 
 
 def test_an_exported_controller_is_handed_what_the_bridge_hands_it(tmp_path, monkeypatch):
@@ -168,6 +174,7 @@ def test_a_python_fmu_flies_its_law_exactly_and_within_a_deadline(tmp_path):
     (lambda v: [("x_alpha", "Integer", "input") if x[0] == "x_alpha" else x for x in v],
      "input 'x_alpha' is Integer; allowed: Real"),
     (lambda v: [*v, ("x_alfa", "Real", "input")], "input 'x_alfa' is not a viper signal"),
+    (lambda v: [*v, ("dist_x", "Real", "input")], "input 'dist_x' is not a viper signal"),
     (lambda v: [x for x in v if x[0] != "u_rudder"], "no output u_rudder"),
     (lambda v: [*v, ("viper_context", "Real", "parameter")],
      "viper_context is a parameter Real; allowed: a String parameter"),
@@ -322,3 +329,34 @@ def test_the_plant_fmu_flown_from_fmpy_with_the_lqr_gives_the_bridges_truth(tmp_
     np.testing.assert_array_equal(np.array(us), bridge.control["u_cmd"])
     np.testing.assert_array_equal(np.array(xs), bridge.plant["x"][2::2])  # at 0.02, 0.04, ...
     assert np.degrees(bridge.plant["limits_lower"][-1, U.ELEVATOR]) > -20  # the stall was on
+
+
+def test_an_fmu_is_handed_the_estimators_disturbance_by_channel(tmp_path):
+    """With the alpha and psi sensors (the preset's UKF, which estimates q and r) an FMU's
+    dist_q input holds the UKF's q estimate of the step to the bit, and dist_alpha, a channel
+    it does not estimate, 0."""
+    fmu = python_fmu(tmp_path / "dist.fmu", [*PITCH, ("dist_q", "Real", "input"),
+                                              ("dist_alpha", "Real", "input"),
+                                              ("extra_q", "Real", "output"),
+                                              ("extra_alpha", "Real", "output")])
+    res = run(_cfg(tmp_path, "dist", fmu, duration_s=1.0, sensors="alpha-psi"))
+    log = read_run(res.log_path)
+    assert res.status == "ok" and log.metadata["run"]["estimator_used"] == "ukf"
+    np.testing.assert_array_equal(log.control["extra"]["q"], log.control["estimator_extra"]["d_q"])
+    np.testing.assert_array_equal(log.control["extra"]["alpha"], 0.0)
+    assert np.any(log.control["extra"]["q"] != 0)
+
+
+def test_an_exported_controller_has_an_input_for_each_disturbance_channel_it_reads():
+    from core.channels import CHANNELS
+    from harness.fmu_export import controller_variables
+
+    def dist(name, options=None):
+        return [n for n in controller_variables(name, options)[0] if n.startswith("dist_")]
+
+    assert dist("lqr") == []  # it reads none: the 31 inputs above
+    assert dist("nmpc") == [f"dist_{c}" for c in CHANNELS]  # every one its estimator has
+    assert dist("nmpc", {"disturbances": ["q"]}) == ["dist_q"]
+    assert dist("nmpc", {"offset_free": False}) == []
+    with pytest.raises(ValueError, match='unknown nmpc option "M"'):
+        controller_variables("nmpc", {"M": 3})
